@@ -1,0 +1,1 @@
+"""The `annotate` sub-commands, one module each; cli.py assembles them."""

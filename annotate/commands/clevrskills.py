@@ -1,0 +1,82 @@
+"""`annotate clevrskills`: native ClevrSkills demos -> a HyT-labelled LeRobot dataset."""
+
+from __future__ import annotations
+
+import shlex
+import sys
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from annotate.commands.common import Images, console, default_workers, fail
+
+clevrskills_app = typer.Typer(
+    help="Annotate ClevrSkills demos (native traj_* folders) with the oracle's subtasks and motion directions.",
+    rich_markup_mode="rich",
+)
+
+
+@clevrskills_app.callback(
+    invoke_without_command=True,
+    epilog=(
+        "Examples:\n\n"
+        "  annotate clevrskills                                    # bundled data_samples/clevrskills\n\n"
+        "  annotate clevrskills --input /data/clevrskills --demos 3000 --out runs/cs3000 --workers 8\n\n"
+        "  annotate clevrskills --input demos/ --demos 300 --images none   # labels only\n\n"
+        "A killed run resumes when the same command is run again. --demos N takes the same nested,\n"
+        "stratified subset on every machine (300 inside 750 inside 1500 inside 3000)."
+    ),
+)
+def clevrskills(
+    ctx: typer.Context,
+    input: Annotated[Optional[Path], typer.Option("--input", "-i", help="Folder searched recursively for traj_* episodes. Default: the bundled samples.")] = None,
+    out: Annotated[Optional[Path], typer.Option("--out", "-o", help="Output dataset folder. Default: ./annotations/clevrskills.")] = None,
+    demos: Annotated[Optional[int], typer.Option(help="Annotate a stratified, nested subset of N demos (per task group 25% 2 objects, 50% 3, 25% 4). Default: all.")] = None,
+    seed: Annotated[int, typer.Option(help="Seed of the --demos subset.")] = 0,
+    workers: Annotated[int, typer.Option(help="Worker processes (the output is identical for any number).")] = default_workers(),
+    images: Annotated[Images, typer.Option(help="jpeg: store the base camera frame per step; none: labels only.")] = Images.jpeg,
+    image_size: Annotated[int, typer.Option(help="Side of the stored square frames, pixels.")] = 224,
+    close_cm: Annotated[float, typer.Option(help="Under this distance to the subtask's end the motion word is 'close'.")] = 1.0,
+    axis_cm: Annotated[float, typer.Option(help="An axis gets a word (forward/backward, left/right, up/down) when its displacement passes this.")] = 1.0,
+    file_mb: Annotated[float, typer.Option(help="Start a new data file once one passes this size (LeRobot's data_files_size_in_mb).")] = 100.0,
+    overwrite: Annotated[bool, typer.Option(help="Replace a dataset already in --out.")] = False,
+    quiet: Annotated[bool, typer.Option(help="No progress bar.")] = False,
+) -> None:
+    """Annotate ClevrSkills demos: subtasks from the oracle trace, motion direction, gripper state."""
+    if ctx.invoked_subcommand is not None:
+        return
+    from annotate.motion import MotionThresholds
+    from annotate.pipeline import UsageError, print_summary, run
+    from annotate.resources import resource_dir
+    from annotate.sources.clevrskills import source
+    from annotate.subset import SubsetTooLarge, select
+
+    input_path = (input or resource_dir("data_samples") / "clevrskills").resolve()
+    out_path = (out or Path("annotations") / "clevrskills").resolve()
+    if image_size < 16:
+        fail("--image-size must be at least 16")
+    try:
+        thresholds = MotionThresholds(close_cm=close_cm, axis_cm=axis_cm)
+        refs, listing_rejects = source.list_episodes(input_path)
+    except (ValueError, FileNotFoundError) as exc:
+        fail(str(exc))
+    if not refs:
+        fail(f"no usable traj_* episode folders under {input_path}"
+              + (f" ({len(listing_rejects)} rejected, e.g. {listing_rejects[0]['file']}: {listing_rejects[0]['reason']})" if listing_rejects else ""))
+    try:
+        selected = select(refs, demos, seed)
+    except SubsetTooLarge as exc:
+        fail(f"{exc} under {input_path}")
+    options = source.ClevrSkillsOptions(images=images.value, image_size=image_size, thresholds=thresholds)
+    try:
+        summary = run(
+            source.source_spec(options), selected, out_path, workers=workers, listed=len(refs) + len(listing_rejects),
+            listing_rejects=listing_rejects, selection={"demos": demos, "seed": seed}, input_path=input_path,
+            command=shlex.join(["annotate", *sys.argv[1:]]), file_mb=file_mb, overwrite=overwrite,
+            console=console, progress=not quiet,
+        )
+    except UsageError as exc:
+        fail(str(exc))
+    print_summary(summary, console)
+    raise typer.Exit(summary.exit_code)

@@ -1,0 +1,375 @@
+"""The on-disk dataset: staging of annotated episodes, LeRobot v3.0 shards and meta files.
+
+Layout of an output folder:
+
+    data/chunk-000/file-000.parquet    frame rows, zstd, many episodes per file, one row group each
+    meta/info.json                     LeRobot features (dtype / shape / names), fps, totals, paths
+    meta/stats.json                    per-feature min / max / mean / std / count / q01..q99
+    meta/tasks.parquet                 task_index with the task string as the index (LeRobot)
+    meta/episodes/chunk-000/file-000.parquet   per-episode rows (length, data file, stats, ...)
+    meta/manifest.json                 the run: tool + schema version, options, counts, source
+                                       fingerprints, rejects with reasons; written last, so it
+                                       marks a complete dataset
+    .staging/                          only while a run is in progress (see below)
+
+Why staging: workers finish episodes in any order and a run may be killed at any moment, yet the
+shards must come out identical for any worker count and after any resume. So each worker writes
+its episode to `.staging/` as one Arrow IPC file plus a JSON sidecar, both by atomic rename (the
+sidecar last: it is the commit). Only when every episode is staged does the writer assemble the
+shards in the selection's order, assigning episode_index / index / task_index; it builds them in
+`.building/`, moves them into place, writes the manifest, then drops the staging folder. This
+module is the only code that touches the output folder.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import re
+import shutil
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from annotate import __version__
+from annotate.schema import IMAGE_TYPE, frame_schema, hf_feature, lerobot_feature
+from annotate.stats import RunningStats, episode_stats
+
+STAGING = ".staging"
+BUILDING = ".building"
+CHUNKS_SIZE = 1000
+DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
+EPISODES_PATH = "meta/episodes/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
+INDEX_COLUMNS = ("episode_index", "index", "task_index")
+STATS_FEATURES = ("observation.state", "action")
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write via a temporary file in the same folder and rename: readers see all or nothing."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    tmp.write_bytes(data)
+    os.replace(tmp, path)
+
+
+def atomic_write_json(path: Path, obj: Any) -> None:
+    atomic_write_bytes(path, (json.dumps(obj, indent=2, sort_keys=False) + "\n").encode())
+
+
+# --------------------------------------------------------------------------- columns -> Arrow
+
+
+def to_arrow(values: Any, field: pa.Field) -> pa.Array:
+    """Convert one column of an AnnotatedEpisode to the field's Arrow type.
+
+    Fixed-size lists take a (T, N) array, or a numpy masked array whose masked rows become null;
+    images take a list of JPEG bytes; strings take a sequence where None means null.
+    """
+    t = field.type
+    if t == IMAGE_TYPE:
+        data = pa.array(values, type=pa.binary())
+        return pa.StructArray.from_arrays([data, pa.nulls(len(data), pa.string())], fields=list(t))
+    if pa.types.is_fixed_size_list(t):
+        mask = None
+        if isinstance(values, np.ma.MaskedArray):
+            mask = pa.array(np.ma.getmaskarray(values).any(axis=1))
+            values = values.filled(0)
+        arr = np.ascontiguousarray(values, dtype=t.value_type.to_pandas_dtype())
+        if arr.ndim != 2 or arr.shape[1] != t.list_size:
+            raise ValueError(f"column {field.name}: expected shape (T, {t.list_size}), got {arr.shape}")
+        flat = pa.array(arr.reshape(-1), type=t.value_type)
+        return pa.FixedSizeListArray.from_arrays(flat, t.list_size, mask=mask)
+    if pa.types.is_string(t):
+        return pa.array(values, type=t, from_pandas=False)
+    return pa.array(np.asarray(values), type=t)
+
+
+def episode_table(columns: dict[str, Any], schema: pa.Schema) -> pa.Table:
+    """The staged table of one episode: every schema column but the index columns."""
+    fields = [f for f in schema if f.name not in INDEX_COLUMNS]
+    missing = [f.name for f in fields if f.name not in columns]
+    extra = sorted(set(columns) - {f.name for f in fields})
+    if missing or extra:
+        raise ValueError(f"episode columns do not match the schema: missing {missing}, unexpected {extra}")
+    arrays = [to_arrow(columns[f.name], f) for f in fields]
+    lengths = {len(a) for a in arrays}
+    if len(lengths) != 1:
+        raise ValueError(f"episode columns have different lengths: {sorted(lengths)}")
+    return pa.Table.from_arrays(arrays, schema=pa.schema(fields))
+
+
+# --------------------------------------------------------------------------- staging
+
+
+def episode_slug(key: str) -> str:
+    """A file name for an episode key: readable, and unique thanks to a short hash."""
+    readable = re.sub(r"[^A-Za-z0-9._-]+", "_", key).strip("_")[-80:]
+    return f"{readable}-{hashlib.sha1(key.encode()).hexdigest()[:10]}"
+
+
+class Staging:
+    """Per-episode results of a run in progress, in <out>/.staging/."""
+
+    def __init__(self, out: Path) -> None:
+        self.dir = out / STAGING
+        self.episodes = self.dir / "episodes"
+        self.run_file = self.dir / "run.json"
+
+    def exists(self) -> bool:
+        return self.run_file.exists()
+
+    def begin(self, run: dict[str, Any]) -> None:
+        self.episodes.mkdir(parents=True, exist_ok=True)
+        atomic_write_json(self.run_file, run)
+
+    def run(self) -> dict[str, Any]:
+        return json.loads(self.run_file.read_text())
+
+    def sidecar(self, key: str) -> dict[str, Any] | None:
+        path = self.episodes / f"{episode_slug(key)}.json"
+        try:
+            return json.loads(path.read_text())
+        except (FileNotFoundError, json.JSONDecodeError):
+            return None
+
+    def write_ok(self, key: str, table: pa.Table, sidecar: dict[str, Any]) -> None:
+        slug = episode_slug(key)
+        tmp = self.episodes / f".{slug}.arrow.tmp{os.getpid()}"
+        with pa.OSFile(str(tmp), "wb") as sink, pa.ipc.new_file(sink, table.schema) as writer:
+            writer.write_table(table)
+        os.replace(tmp, self.episodes / f"{slug}.arrow")
+        atomic_write_json(self.episodes / f"{slug}.json", {**sidecar, "status": "ok"})
+
+    def write_reject(self, key: str, sidecar: dict[str, Any]) -> None:
+        slug = episode_slug(key)
+        (self.episodes / f"{slug}.arrow").unlink(missing_ok=True)
+        atomic_write_json(self.episodes / f"{slug}.json", {**sidecar, "status": "rejected"})
+
+    def table(self, key: str) -> pa.Table:
+        with pa.memory_map(str(self.episodes / f"{episode_slug(key)}.arrow")) as source:
+            return pa.ipc.open_file(source).read_all()
+
+    def remove(self) -> None:
+        shutil.rmtree(self.dir, ignore_errors=True)
+
+
+# --------------------------------------------------------------------------- assembly
+
+
+@dataclass
+class DatasetSpec:
+    """What the writer needs to know about the dataset beyond its episodes."""
+
+    source: str
+    fps: float
+    robot_type: str
+    schema: pa.Schema
+    feature_names: dict[str, list[str]]  # names of vector entries, e.g. observation.state
+    image_size: int | None
+    file_mb: float = 100.0
+
+
+class _ShardWriter:
+    """Writes row groups into data/chunk-XXX/file-XXX.parquet, rolling over at `file_mb`."""
+
+    def __init__(self, root: Path, schema: pa.Schema, file_mb: float) -> None:
+        self.root, self.file_mb = root, file_mb
+        hf = {"info": {"features": {f.name: hf_feature(f.type) for f in schema}}}
+        self.schema = schema.with_metadata({**(schema.metadata or {}), b"huggingface": json.dumps(hf).encode()})
+        self.compression = {f.name: ("none" if f.type == IMAGE_TYPE else "zstd") for f in schema}
+        self.file_counter = -1
+        self.writer: pq.ParquetWriter | None = None
+        self.sink: pa.OSFile | None = None
+
+    @property
+    def location(self) -> tuple[int, int]:
+        return divmod(self.file_counter, CHUNKS_SIZE)
+
+    def _open(self) -> None:
+        self.close()
+        self.file_counter += 1
+        chunk, file = self.location
+        path = self.root / DATA_PATH.format(chunk_index=chunk, file_index=file)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self.sink = pa.OSFile(str(path), "wb")
+        self.writer = pq.ParquetWriter(
+            self.sink, self.schema, compression=self.compression, use_dictionary=True,
+            write_statistics=True, store_schema=True,
+        )
+
+    def write(self, table: pa.Table) -> tuple[int, int]:
+        if self.writer is None or self.sink.tell() >= self.file_mb * 1024 * 1024:
+            self._open()
+        self.writer.write_table(table.cast(self.schema), row_group_size=max(len(table), 1))
+        return self.location
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
+            self.sink.close()
+            self.writer = self.sink = None
+
+
+def assemble(
+    out: Path,
+    staging: Staging,
+    ordered_keys: list[str],
+    spec: DatasetSpec,
+    manifest: dict[str, Any],
+    episode_fields: list[str],
+) -> dict[str, Any]:
+    """Build the final dataset from fully staged episodes, in `ordered_keys` order.
+
+    Returns the totals it wrote. Rejected episodes are skipped; their sidecars feed the manifest.
+    """
+    build = out / BUILDING
+    shutil.rmtree(build, ignore_errors=True)
+    build.mkdir(parents=True)
+    sidecars = [staging.sidecar(k) for k in ordered_keys]
+    ok = [(k, s) for k, s in zip(ordered_keys, sidecars) if s is not None and s["status"] == "ok"]
+
+    running = {}
+    for name in STATS_FEATURES:
+        lo = np.min([s["stats"][name]["min"] for _, s in ok], axis=0) if ok else np.zeros(1)
+        hi = np.max([s["stats"][name]["max"] for _, s in ok], axis=0) if ok else np.zeros(1)
+        running[name] = RunningStats(lo, hi)
+    scalar_stats = {name: RunningStats() for name in ("timestamp", "frame_index", "episode_index", "index", "task_index")}
+
+    shards = _ShardWriter(build, spec.schema, spec.file_mb)
+    tasks: dict[str, int] = {}
+    episodes: list[dict[str, Any]] = []
+    offset = 0
+    for episode_index, (key, sidecar) in enumerate(ok):
+        table = staging.table(key)
+        n = len(table)
+        task_index = tasks.setdefault(sidecar["task"], len(tasks))
+        index = np.arange(offset, offset + n, dtype=np.int64)
+        table = (
+            table.append_column("episode_index", pa.array(np.full(n, episode_index, dtype=np.int64)))
+            .append_column("index", pa.array(index))
+            .append_column("task_index", pa.array(np.full(n, task_index, dtype=np.int64)))
+            .select(spec.schema.names)
+        )
+        chunk, file = shards.write(table)
+        row: dict[str, Any] = {
+            "episode_index": episode_index,
+            "tasks": [sidecar["task"]],
+            "length": n,
+            "data/chunk_index": chunk,
+            "data/file_index": file,
+            "dataset_from_index": offset,
+            "dataset_to_index": offset + n,
+            "meta/episodes/chunk_index": 0,
+            "meta/episodes/file_index": 0,
+        }
+        for name in STATS_FEATURES:
+            values = table.column(name).combine_chunks().flatten().to_numpy().reshape(n, -1)
+            running[name].add(values)
+            for stat, v in episode_stats(values).items():
+                row[f"stats/{name}/{stat}"] = v
+        for name, values in (("timestamp", table.column("timestamp").to_numpy()), ("frame_index", np.arange(n)),
+                             ("episode_index", np.full(n, episode_index)), ("index", index),
+                             ("task_index", np.full(n, task_index))):
+            scalar_stats[name].add(values.astype(np.float64))
+        for name in episode_fields:
+            row[f"hyt/{name}"] = sidecar["episode"][name]
+        episodes.append(row)
+        offset += n
+    shards.close()
+
+    meta = build / "meta"
+    meta.mkdir(parents=True, exist_ok=True)
+    _write_tasks(meta / "tasks.parquet", tasks)
+    _write_episodes(build / EPISODES_PATH.format(chunk_index=0, file_index=0), episodes, episode_fields)
+    stats = {name: rs.to_json() for name, rs in {**running, **scalar_stats}.items()}
+    if not ok:
+        stats = {}
+    atomic_write_json(meta / "stats.json", stats)
+    info = _info_json(spec, len(episodes), offset, len(tasks), shards.file_counter + 1)
+    atomic_write_json(meta / "info.json", info)
+
+    # Swap the built folders in; the manifest, written last, marks the dataset complete.
+    for name in ("data", "meta"):
+        shutil.rmtree(out / name, ignore_errors=True)
+    (out / "data").mkdir(exist_ok=True)
+    for child in (build / "data").iterdir() if (build / "data").exists() else ():
+        os.replace(child, out / "data" / child.name)
+    os.replace(build / "meta", out / "meta")
+    shutil.rmtree(build, ignore_errors=True)
+    totals = {"episodes": len(episodes), "frames": offset, "tasks": len(tasks), "data_files": shards.file_counter + 1}
+    atomic_write_json(out / "meta" / "manifest.json", {**manifest, "totals": totals, "complete": True})
+    return totals
+
+
+def _write_tasks(path: Path, tasks: dict[str, int]) -> None:
+    # LeRobot v3 keeps tasks as a pandas frame indexed by the task string.
+    import pandas as pd
+
+    df = pd.DataFrame({"task_index": np.array(list(tasks.values()), dtype=np.int64)},
+                      index=pd.Index(list(tasks.keys()), name="task"))
+    df.to_parquet(path)
+
+
+def _write_episodes(path: Path, rows: list[dict[str, Any]], episode_fields: list[str]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if not rows:
+        pq.write_table(pa.table({"episode_index": pa.array([], pa.int64())}), path)
+        return
+    table = pa.Table.from_pylist(rows)
+    pq.write_table(table, path, compression="zstd")
+
+
+def _info_json(spec: DatasetSpec, episodes: int, frames: int, tasks: int, data_files: int) -> dict[str, Any]:
+    features: dict[str, Any] = {}
+    for f in spec.schema:
+        shape = (spec.image_size, spec.image_size, 3) if f.type == IMAGE_TYPE else None
+        features[f.name] = lerobot_feature(f, spec.feature_names.get(f.name), shape)
+    return {
+        "codebase_version": "v3.0",
+        "robot_type": spec.robot_type,
+        "total_episodes": episodes,
+        "total_frames": frames,
+        "total_tasks": tasks,
+        "chunks_size": CHUNKS_SIZE,
+        "data_files_size_in_mb": spec.file_mb,
+        "video_files_size_in_mb": 500,
+        "fps": spec.fps,
+        "splits": {"train": f"0:{episodes}"},
+        "data_path": DATA_PATH,
+        "video_path": None,
+        "features": features,
+        "hyt_annotate": {
+            "tool_version": __version__,
+            "schema_version": frame_schema().version,
+            "source": spec.source,
+            "data_files": data_files,
+        },
+    }
+
+
+# --------------------------------------------------------------------------- reading back
+
+
+def data_files(root: Path) -> list[Path]:
+    return sorted((root / "data").glob("chunk-*/file-*.parquet"))
+
+
+def iter_episode_tables(root: Path, columns: list[str] | None = None) -> Iterator[pa.Table]:
+    """Each episode of a dataset as its own table (one row group = one episode), in order."""
+    for path in data_files(root):
+        pf = pq.ParquetFile(path)
+        for rg in range(pf.num_row_groups):
+            yield pf.read_row_group(rg, columns=columns)
+
+
+def read_manifest(root: Path) -> dict[str, Any] | None:
+    try:
+        return json.loads((root / "meta" / "manifest.json").read_text())
+    except FileNotFoundError:
+        return None

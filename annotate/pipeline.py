@@ -1,0 +1,302 @@
+"""refs -> workers -> staging -> shards: the run, its resume, its rejects and its progress.
+
+`annotate_episode(ref, options) -> AnnotatedEpisode | EpisodeError` is the unit of work; this
+module maps it over the selected episodes (inline for one worker, a process pool otherwise),
+stages each result, and hands the staged episodes to the writer in the selection's order. A
+rerun of the same command skips every episode whose staged result is still current, so a killed
+run resumes where it stopped and ends with the same shards as an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import hashlib
+import json
+import multiprocessing as mp
+import shutil
+import time
+import traceback
+from collections.abc import Callable
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+from annotate import __version__
+from annotate.dataset import BUILDING, STAGING, DatasetSpec, Staging, assemble, episode_table, read_manifest
+from annotate.episode import AnnotatedEpisode, EpisodeError, EpisodeRef
+from annotate.schema import frame_schema
+from annotate.stats import episode_stats
+from annotate.subset import composition
+
+EXIT_OK, EXIT_USAGE, EXIT_REJECTS = 0, 2, 3
+
+
+class UsageError(Exception):
+    """A problem with the command line or the output folder; nothing was written."""
+
+
+@dataclass(frozen=True)
+class SourceSpec:
+    """A source as the pipeline sees it. `annotate` must be a module-level function (it is
+    shipped to worker processes) and `options` picklable."""
+
+    name: str
+    fps: float
+    robot_type: str
+    dims: dict[str, int]
+    feature_names: dict[str, list[str]]
+    episode_fields: list[str]
+    annotate: Callable[[EpisodeRef, Any], AnnotatedEpisode]
+    options: Any
+    options_dict: dict[str, Any]
+    with_images: bool
+    image_size: int | None
+    extra_fields: tuple[pa.Field, ...] = ()
+
+    def schema(self) -> pa.Schema:
+        return frame_schema().arrow_schema(self.name, self.dims, self.with_images, self.extra_fields)
+
+
+@dataclass
+class RunSummary:
+    out: Path
+    listed: int
+    selected: int
+    annotated: int
+    rejected: int
+    frames: int
+    resumed: int
+    elapsed_s: float
+    rejects: list[dict[str, str]] = field(default_factory=list)
+    already_complete: bool = False
+
+    @property
+    def exit_code(self) -> int:
+        return EXIT_REJECTS if self.rejected else EXIT_OK
+
+    @property
+    def episodes_per_s(self) -> float:
+        done = self.annotated + self.rejected - self.resumed
+        return done / self.elapsed_s if self.elapsed_s > 0 else 0.0
+
+
+def run_fingerprint(spec: SourceSpec, keys: list[str], selection: dict[str, Any]) -> str:
+    """What makes two runs produce the same dataset: source, options, the episodes, versions."""
+    blob = json.dumps(
+        {"source": spec.name, "options": spec.options_dict, "selection": selection, "keys": keys,
+         "tool": __version__, "schema": frame_schema().version},
+        sort_keys=True,
+    )
+    return hashlib.sha256(blob.encode()).hexdigest()[:20]
+
+
+def _work(ref: EpisodeRef, spec: SourceSpec, schema: pa.Schema, out: Path) -> dict[str, Any]:
+    """Annotate and stage one episode (runs in a worker process). Returns its small sidecar."""
+    staging = Staging(out)
+    start = time.perf_counter()
+    try:
+        ep = spec.annotate(ref, spec.options)
+        table = episode_table(ep.columns, schema)
+    except EpisodeError as exc:
+        sidecar = {"key": ref.key, "signature": ref.signature, "file": exc.file, "reason": exc.reason}
+        staging.write_reject(ref.key, sidecar)
+        return sidecar | {"status": "rejected"}
+    except Exception as exc:  # a bug or an input we did not foresee: report it, keep going
+        sidecar = {"key": ref.key, "signature": ref.signature, "file": str(ref.path),
+                   "reason": f"unexpected error {type(exc).__name__}: {exc}",
+                   "traceback": traceback.format_exc(limit=6)}
+        staging.write_reject(ref.key, sidecar)
+        return sidecar | {"status": "rejected"}
+    stats = {name: episode_stats(np.asarray(ep.columns[name], dtype=np.float64)) for name in ("observation.state", "action")}
+    sidecar = {"key": ref.key, "signature": ref.signature, "task": ep.task, "length": ep.length,
+               "stats": stats, "episode": ep.episode, "seconds": round(time.perf_counter() - start, 4)}
+    staging.write_ok(ref.key, table, sidecar)
+    return sidecar | {"status": "ok"}
+
+
+def _check_out(out: Path, fingerprint: str, overwrite: bool) -> str:
+    """Decide what to do with the output folder: 'fresh', 'resume' or 'complete'."""
+    manifest = read_manifest(out)
+    staging = Staging(out)
+    ours = manifest is not None or staging.exists() or (out / BUILDING).exists()
+    if out.exists() and any(p.name != ".lock" for p in out.iterdir()) and not ours:
+        raise UsageError(f"--out {out} is not empty and holds no hyt-annotate dataset; choose another folder")
+    if overwrite and ours:
+        for name in ("data", "meta", STAGING, BUILDING):
+            shutil.rmtree(out / name, ignore_errors=True)
+        return "fresh"
+    if manifest is not None and manifest.get("complete") and not staging.exists():
+        if manifest.get("fingerprint") == fingerprint:
+            return "complete"
+        raise UsageError(
+            f"--out {out} already holds a dataset made with other options or episodes; "
+            "pass --overwrite to replace it, or choose another --out"
+        )
+    if staging.exists():
+        if staging.run().get("fingerprint") == fingerprint:
+            return "resume"
+        raise UsageError(
+            f"--out {out} holds an interrupted run with other options or episodes; rerun that "
+            "command to finish it, or pass --overwrite to start over"
+        )
+    return "fresh"
+
+
+def run(
+    spec: SourceSpec,
+    selected: list[EpisodeRef],
+    out: Path,
+    *,
+    workers: int,
+    listed: int,
+    listing_rejects: list[dict[str, str]],
+    selection: dict[str, Any],
+    input_path: Path,
+    command: str,
+    file_mb: float = 100.0,
+    overwrite: bool = False,
+    console: Console | None = None,
+    progress: bool = True,
+) -> RunSummary:
+    console = console or Console(stderr=True)
+    start = time.perf_counter()
+    keys = [r.key for r in selected]
+    fingerprint = run_fingerprint(spec, keys, selection)
+    out.mkdir(parents=True, exist_ok=True)
+    with open(out / ".lock", "w") as lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise UsageError(f"another annotate run is writing to {out}; wait for it or choose another --out") from None
+        state = _check_out(out, fingerprint, overwrite)
+        if state == "complete":
+            m = read_manifest(out)
+            c = m["counts"]
+            return RunSummary(out, c["listed"], c["selected"], c["annotated"], c["rejected"], c["frames"],
+                              resumed=c["annotated"] + c["rejected"], elapsed_s=time.perf_counter() - start,
+                              rejects=m["rejects"], already_complete=True)
+        staging = Staging(out)
+        if state == "fresh":
+            staging.begin({"fingerprint": fingerprint, "source": spec.name, "started": _now()})
+        schema = spec.schema()
+
+        sidecars: dict[str, dict[str, Any]] = {}
+        pending: list[EpisodeRef] = []
+        for ref in selected:
+            sc = staging.sidecar(ref.key)
+            if sc is not None and sc.get("signature") == ref.signature:
+                sidecars[ref.key] = sc
+            else:
+                pending.append(ref)
+        resumed = len(sidecars)
+        _map(spec, schema, out, pending, workers, sidecars, console, progress, total=len(selected), done=resumed)
+
+        for r in listing_rejects:
+            r.setdefault("stage", "listing")
+        rejects = list(listing_rejects) + [
+            {"episode": k, "file": s["file"], "reason": s["reason"], "stage": "annotation"}
+            for k, s in ((k, sidecars[k]) for k in keys) if s["status"] == "rejected"
+        ]
+        ok = [sidecars[k] for k in keys if sidecars[k]["status"] == "ok"]
+        frames = sum(s["length"] for s in ok)
+        elapsed = time.perf_counter() - start
+        done_now = len(pending)
+        manifest = {
+            "tool": "hyt-annotate",
+            "tool_version": __version__,
+            "schema_version": frame_schema().version,
+            "source": spec.name,
+            "input": str(input_path),
+            "command": command,
+            "options": spec.options_dict,
+            "fingerprint": fingerprint,
+            "selection": {**selection, "composition": composition(selected)},
+            "counts": {"listed": listed, "selected": len(selected), "annotated": len(ok),
+                       "rejected": len(rejects), "frames": frames},
+            "rejects": rejects,
+            "source_fingerprints": {s["key"]: s["episode"].get("source_fingerprint") for s in ok},
+            "run": {"workers": workers, "started": staging.run().get("started"), "finished": _now(),
+                    "resumed_episodes": resumed, "annotated_this_run": done_now,
+                    "elapsed_s": round(elapsed, 3),
+                    "episodes_per_s": round(done_now / elapsed, 3) if elapsed > 0 else None},
+        }
+        dataset_spec = DatasetSpec(spec.name, spec.fps, spec.robot_type, schema, spec.feature_names,
+                                   spec.image_size if spec.with_images else None, file_mb)
+        assemble(out, staging, keys, dataset_spec, manifest, spec.episode_fields)
+        staging.remove()
+    (out / ".lock").unlink(missing_ok=True)
+    return RunSummary(out, listed, len(selected), len(ok), len(rejects), frames, resumed,
+                      time.perf_counter() - start, rejects)
+
+
+def _map(spec: SourceSpec, schema: pa.Schema, out: Path, pending: list[EpisodeRef], workers: int,
+         sidecars: dict[str, dict[str, Any]], console: Console, show: bool, total: int, done: int) -> None:
+    columns = [TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+               TextColumn("{task.fields[rate]} episodes/s"), TextColumn("rejected {task.fields[rejected]}"),
+               TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn()]
+    started = time.perf_counter()
+    rejected = sum(1 for s in sidecars.values() if s["status"] == "rejected")
+    with Progress(*columns, console=console, disable=not show, transient=False) as bar:
+        task = bar.add_task(f"annotate {spec.name}", total=total, completed=done, rate="-", rejected=rejected)
+
+        def finished(result: dict[str, Any]) -> None:
+            nonlocal rejected
+            sidecars[result["key"]] = result
+            rejected += result["status"] == "rejected"
+            n = len(sidecars) - done
+            rate = n / max(time.perf_counter() - started, 1e-9)
+            bar.update(task, advance=1, rate=f"{rate:.1f}", rejected=rejected)
+
+        if workers <= 1 or len(pending) <= 1:
+            for ref in pending:
+                finished(_work(ref, spec, schema, out))
+            return
+        ctx = mp.get_context("forkserver")
+        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+            inflight = set()
+            queue = iter(pending)
+            for ref in queue:  # keep a bounded number of tasks in flight
+                inflight.add(pool.submit(_work, ref, spec, schema, out))
+                if len(inflight) >= workers * 4:
+                    break
+            while inflight:
+                finished_now, inflight = wait(inflight, return_when=FIRST_COMPLETED)
+                for fut in finished_now:
+                    finished(fut.result())
+                    nxt = next(queue, None)
+                    if nxt is not None:
+                        inflight.add(pool.submit(_work, nxt, spec, schema, out))
+
+
+def _now() -> str:
+    return datetime.now(timezone.utc).isoformat(timespec="seconds")
+
+
+def print_summary(summary: RunSummary, console: Console) -> None:
+    """The end-of-run report: counts, rejects with reasons, throughput, where the data is."""
+    from rich.table import Table
+
+    t = Table(title=f"annotate -> {summary.out}", show_header=False, box=None)
+    if summary.already_complete:
+        t.add_row("status", "already complete (same input and options); nothing to do")
+    t.add_row("episodes listed", str(summary.listed))
+    t.add_row("episodes selected", str(summary.selected))
+    t.add_row("annotated", f"[green]{summary.annotated}[/]")
+    t.add_row("rejected", f"[red]{summary.rejected}[/]" if summary.rejected else "0")
+    t.add_row("frames", str(summary.frames))
+    if summary.resumed and not summary.already_complete:
+        t.add_row("resumed", f"{summary.resumed} episodes were already staged by an earlier run")
+    if not summary.already_complete:
+        t.add_row("throughput", f"{summary.episodes_per_s:.1f} episodes/s, {summary.elapsed_s:.1f} s in all")
+    console.print(t)
+    for r in summary.rejects[:20]:
+        console.print(f"  [red]rejected[/] {r['episode']}: {r['file']}: {r['reason']}")
+    if len(summary.rejects) > 20:
+        console.print(f"  ... and {len(summary.rejects) - 20} more (all in {summary.out}/meta/manifest.json)")

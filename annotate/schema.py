@@ -1,0 +1,150 @@
+"""The versioned frame schema (schemas/frame.json) turned into Arrow, LeRobot and HF features.
+
+The schema is data, not code: every column, its type and its meaning are written once in
+schemas/frame.json, and the writer, the validator and the docs all read it from there. A
+dataset's Arrow schema is that file resolved for one source (its columns, its state/action
+dimensions, whether images were written), never inferred from the first row.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from dataclasses import dataclass
+from functools import cache
+from typing import Any
+
+import pyarrow as pa
+
+from annotate.resources import resource_dir
+
+IMAGE_TYPE = pa.struct([("bytes", pa.binary()), ("path", pa.string())])
+_SCALARS: dict[str, pa.DataType] = {
+    "float32": pa.float32(),
+    "float64": pa.float64(),
+    "int64": pa.int64(),
+    "int32": pa.int32(),
+    "int8": pa.int8(),
+    "bool": pa.bool_(),
+    "string": pa.string(),
+    "binary": pa.binary(),
+}
+_LIST_RE = re.compile(r"^(\w+)\[(\w+)\]$")
+
+
+@dataclass(frozen=True)
+class FieldSpec:
+    name: str
+    type: str
+    nullable: bool
+    sources: tuple[str, ...]
+    optional: bool
+    description: str
+
+    def applies_to(self, source: str) -> bool:
+        return "*" in self.sources or source in self.sources
+
+
+@dataclass(frozen=True)
+class FrameSchema:
+    version: str
+    fields: tuple[FieldSpec, ...]
+
+    def field(self, name: str) -> FieldSpec:
+        for f in self.fields:
+            if f.name == name:
+                return f
+        raise KeyError(name)
+
+    def arrow_schema(
+        self,
+        source: str,
+        dims: dict[str, int],
+        with_images: bool,
+        extra_fields: tuple[pa.Field, ...] = (),
+    ) -> pa.Schema:
+        """The Arrow schema of one dataset's frame rows.
+
+        `dims` resolves named dimensions (state_dim, action_dim); `extra_fields` are a source's
+        own pass-through columns (a LeRobot input's extra features), appended after ours.
+        """
+        out = []
+        for spec in self.fields:
+            if not spec.applies_to(source) or (spec.optional and not with_images and spec.type == "image"):
+                continue
+            out.append(pa.field(spec.name, arrow_type(spec.type, dims), nullable=spec.nullable))
+        names = {f.name for f in out}
+        clash = [f.name for f in extra_fields if f.name in names]
+        if clash:
+            raise ValueError(f"source columns {clash} collide with annotation columns")
+        return pa.schema(out + list(extra_fields), metadata={b"hyt_schema_version": self.version.encode()})
+
+
+def arrow_type(type_str: str, dims: dict[str, int]) -> pa.DataType:
+    """'float32' -> pa.float32(); 'float32[state_dim]' -> fixed_size_list(float32, dims[...])."""
+    if type_str == "image":
+        return IMAGE_TYPE
+    if type_str in _SCALARS:
+        return _SCALARS[type_str]
+    m = _LIST_RE.match(type_str)
+    if m and m.group(1) in _SCALARS:
+        size = m.group(2)
+        n = int(size) if size.isdigit() else dims.get(size)
+        if n is None:
+            raise ValueError(f"dimension {size!r} of type {type_str!r} is not resolved (known: {sorted(dims)})")
+        return pa.list_(_SCALARS[m.group(1)], n)
+    raise ValueError(f"unknown schema type {type_str!r}")
+
+
+@cache
+def frame_schema() -> FrameSchema:
+    """schemas/frame.json, parsed once."""
+    raw = json.loads((resource_dir("schemas") / "frame.json").read_text())
+    fields = tuple(
+        FieldSpec(
+            name=f["name"],
+            type=f["type"],
+            nullable=bool(f["nullable"]),
+            sources=tuple(f["sources"]),
+            optional=bool(f.get("optional", False)),
+            description=f["description"],
+        )
+        for f in raw["fields"]
+    )
+    return FrameSchema(version=raw["schema_version"], fields=fields)
+
+
+@cache
+def json_schema(name: str) -> dict[str, Any]:
+    """A JSON schema of a meta file (schemas/<name>.schema.json)."""
+    return json.loads((resource_dir("schemas") / f"{name}.schema.json").read_text())
+
+
+def lerobot_feature(field: pa.Field, names: list[str] | None = None, image_shape: tuple[int, int, int] | None = None) -> dict[str, Any]:
+    """The LeRobot meta/info.json `features` entry of an Arrow field."""
+    t = field.type
+    if t == IMAGE_TYPE:
+        assert image_shape is not None
+        return {"dtype": "image", "shape": list(image_shape), "names": ["height", "width", "channels"]}
+    if pa.types.is_fixed_size_list(t):
+        return {"dtype": str(t.value_type), "shape": [t.list_size], "names": names}
+    if pa.types.is_list(t) or pa.types.is_struct(t):
+        return {"dtype": "struct" if pa.types.is_struct(t) else "list", "shape": [1], "names": None,
+                "arrow_type": str(t)}
+    dtype = {"bool": "bool", "string": "string"}.get(str(t), str(t))
+    return {"dtype": dtype, "shape": [1], "names": None}
+
+
+def hf_feature(t: pa.DataType) -> dict[str, Any]:
+    """The Hugging Face `datasets` feature dict of an Arrow type (stored in the Parquet metadata
+    so `datasets.load_dataset("parquet", ...)` decodes images as Image, not raw structs)."""
+    if t == IMAGE_TYPE:
+        return {"_type": "Image"}
+    if pa.types.is_fixed_size_list(t):
+        return {"_type": "List", "feature": hf_feature(t.value_type), "length": t.list_size}
+    if pa.types.is_list(t):
+        return {"_type": "List", "feature": hf_feature(t.value_type)}
+    if pa.types.is_struct(t):
+        return {f.name: hf_feature(f.type) for f in t}
+    dtype = {"bool": "bool", "string": "string", "binary": "binary"}.get(str(t), str(t))
+    return {"_type": "Value", "dtype": dtype}

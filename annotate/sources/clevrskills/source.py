@@ -1,0 +1,173 @@
+"""`annotate clevrskills`: native ClevrSkills demos -> HyT thoughts per step.
+
+Alignment, kept everywhere: row t of the output pairs observation t (ee_pose[t], vacuum flags[t],
+video frame t) with action t and trace entry t. Observation T, after the last action, is not a
+row; it is the end point of the last subtask for the motion labels.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from annotate.episode import AnnotatedEpisode, EpisodeError, EpisodeRef
+from annotate.motion import MotionThresholds
+from annotate.sources.clevrskills import native
+from annotate.sources.clevrskills.oracle import oracle_segments, resolve_placeholders
+from annotate.thoughts import render, step_labels, task_prompt
+from annotate.video import decode_frames, jpeg_bytes
+
+NAME = "clevrskills"
+FPS = 20
+ROBOT_TYPE = "xarm6_vacuum"
+STATE_NAMES = ["x", "y", "z", "qw", "qx", "qy", "qz", "vacuum_on", "vacuum_grasping"]
+ACTION_NAMES = ["dx", "dy", "dz", "drx", "dry", "drz", "vacuum"]
+EPISODE_FIELDS = ["source_key", "task_group", "num_objects", "success", "num_subtasks", "source_fingerprint", "prompt"]
+
+# Task groups HyT trained on, and the names ClevrSkills (and our generator) give their folders.
+_GROUP_ALIASES = {
+    "place-next-to": ("placenextto", "placeat", "nextto"),
+    "place-on-top": ("placeontop", "ontop"),
+    "stack-tower": ("singlestack", "stacktower", "stack"),
+}
+_NEXT_TO = re.compile(r"\b(left of|right of|in front of|behind|next to)\b", re.I)
+
+
+@dataclass(frozen=True)
+class ClevrSkillsOptions:
+    images: str = "jpeg"  # jpeg | none
+    image_size: int = 224
+    thresholds: MotionThresholds = MotionThresholds()
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"images": self.images, "image_size": self.image_size,
+                "close_cm": self.thresholds.close_cm, "axis_cm": self.thresholds.axis_cm}
+
+
+def task_group(rel_parts: tuple[str, ...], prompt: str) -> str:
+    """The task group from the folder names under the input root, else from the prompt."""
+    for part in rel_parts:
+        norm = re.sub(r"[^a-z]", "", part.lower())
+        for group, aliases in _GROUP_ALIASES.items():
+            if any(norm.startswith(a) for a in aliases):
+                return group
+    if prompt.lower().startswith("stack"):
+        return "stack-tower"
+    if _NEXT_TO.search(prompt):
+        return "place-next-to"
+    if re.search(r"\bon\b", prompt):
+        return "place-on-top"
+    return "other"
+
+
+def list_episodes(root: Path) -> tuple[list[EpisodeRef], list[dict[str, str]]]:
+    """Every `traj_*` folder under `root` (recursively), as cheap refs, plus listing rejects."""
+    root = Path(root)
+    if not root.is_dir():
+        raise FileNotFoundError(f"--input {root} is not a folder")
+    refs: list[EpisodeRef] = []
+    rejects: list[dict[str, str]] = []
+    for dirpath, dirnames, _ in os.walk(root):
+        dirnames.sort()
+        for name in [d for d in dirnames if d.startswith("traj_")]:
+            folder = Path(dirpath) / name
+            key = folder.relative_to(root).as_posix()
+            try:
+                info = native.read_json(folder / native.INFO)
+                prompts = info.get("prompts")
+                if not isinstance(prompts, list) or not prompts or not isinstance(prompts[0], str):
+                    raise EpisodeError(folder / native.INFO, "no 'prompts' list of strings")
+                textures = info.get("textures")
+                if not isinstance(textures, dict):
+                    raise EpisodeError(folder / native.INFO, "no 'textures' object (one entry per object)")
+            except EpisodeError as exc:
+                rejects.append({"episode": key, "file": exc.file, "reason": exc.reason})
+                continue
+            group = task_group(tuple(Path(key).parts[:-1]), resolve_placeholders(prompts[0]))
+            refs.append(EpisodeRef(NAME, key, folder, group, len(textures), native.signature(folder)))
+        dirnames[:] = [d for d in dirnames if not d.startswith("traj_") and not d.startswith(".")]
+    return refs, rejects
+
+
+def _gripper_texts(vacuum_on: np.ndarray, grasping: np.ndarray, cups: np.ndarray) -> np.ndarray:
+    """The gripper sentence per observation, rendered once per distinct state."""
+    code = vacuum_on.astype(np.int8) * 4 + grasping.astype(np.int8) * 2 + (cups > 0).astype(np.int8)
+    table = np.array([render("clevrskills/gripper.j2", suction_on=bool(c & 4), grasping=bool(c & 2), cups=int(c & 1))
+                      for c in range(8)], dtype=object)
+    return table[code]
+
+
+def annotate_episode(ref: EpisodeRef, options: ClevrSkillsOptions) -> AnnotatedEpisode:
+    folder = ref.path
+    ep = native.read_episode(folder)
+    t = ep.num_steps
+    if not ep.success.any():
+        raise EpisodeError(folder / native.SUCCESS, "the demonstration never succeeds (success.npy is all false)")
+    prompt_raw = ep.info["prompts"][0]
+    task = resolve_placeholders(prompt_raw, ep.info.get("textures")).strip()
+    segments = oracle_segments(ep.trace, folder / native.TRACE)
+    labels = step_labels(segments, ep.ee_pose[:, :3], options.thresholds)
+    motion, moving = labels.pop("motion")
+    state = np.concatenate(
+        [ep.ee_pose[:t], ep.vacuum_on[:t, None], ep.vacuum_grasping[:t, None]], axis=1
+    ).astype(np.float32)
+    columns: dict[str, Any] = {
+        "observation.state": state,
+        "action": ep.actions.astype(np.float32),
+        "timestamp": (np.arange(t) / FPS).astype(np.float32),
+        "frame_index": np.arange(t, dtype=np.int64),
+        "task_prompt": np.full(t, task_prompt(task), dtype=object),
+        **labels,
+        "motion": np.ma.MaskedArray(motion, mask=np.repeat(~moving[:, None], 3, axis=1)),
+        "gripper_text": _gripper_texts(ep.vacuum_on[:t], ep.vacuum_grasping[:t], ep.vacuum_ready[:t].sum(axis=1)),
+        "subtask_solver": np.array([s.label for s in segments], dtype=object)[labels["subtask_index"]],
+    }
+    if options.images == "jpeg":
+        columns["observation.images.base"] = _base_frames(folder, t, options.image_size)
+    episode = {
+        "source_key": ref.key,
+        "task_group": ref.group,
+        "num_objects": ref.num_objects,
+        "success": bool(ep.success[-1]),
+        "num_subtasks": len(segments),
+        "source_fingerprint": native.fingerprint(folder),
+        "prompt": prompt_raw,
+    }
+    return AnnotatedEpisode(ref=ref, task=task, columns=columns, segments=segments, episode=episode)
+
+
+def _base_frames(folder: Path, num_steps: int, size: int) -> list[bytes]:
+    """JPEGs of the base camera for observations 0..T-1 (the video holds T+1 frames)."""
+    path = folder / native.BASE_VIDEO
+    if not path.exists():
+        raise EpisodeError(path, "missing file (needed for --images jpeg; use --images none for labels only)")
+    frames: list[bytes] = []
+    try:
+        for rgb in decode_frames(path, size):
+            if len(frames) == num_steps:
+                break
+            frames.append(jpeg_bytes(rgb))
+    except Exception as exc:  # PyAV raises a family of FFmpeg errors; all mean a broken video
+        raise EpisodeError(path, f"cannot decode video ({type(exc).__name__}: {exc})") from None
+    if len(frames) < num_steps:
+        raise EpisodeError(path, f"has {len(frames)} frames, expected at least T = {num_steps} (T+1 observations)")
+    return frames
+
+
+def source_spec(options: ClevrSkillsOptions) -> "SourceSpec":
+    """How the pipeline runs this source with these options."""
+    from annotate.pipeline import SourceSpec
+
+    return SourceSpec(
+        name=NAME, fps=FPS, robot_type=ROBOT_TYPE,
+        dims={"state_dim": len(STATE_NAMES), "action_dim": len(ACTION_NAMES)},
+        feature_names={"observation.state": STATE_NAMES, "action": ACTION_NAMES, "motion": ["dx", "dy", "dz"]},
+        episode_fields=EPISODE_FIELDS, annotate=annotate_episode, options=options,
+        options_dict=options.as_dict(), with_images=options.images == "jpeg",
+        image_size=options.image_size if options.images == "jpeg" else None,
+    )

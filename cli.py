@@ -1,0 +1,51 @@
+"""The `annotate` command line (Typer): one sub-command per source, plus validate and viewers.
+
+Each sub-command lives in annotate/commands/<name>.py; this file only assembles them, so the
+console script `annotate` starts fast and a source's heavy imports load only when it runs.
+
+Exit status: 0 every episode was annotated (or the dataset is valid); 3 some episodes were
+rejected (listed in the summary and in meta/manifest.json); 2 a usage error (bad option,
+unusable --input or --out; nothing was written); 1 validate found problems.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+import typer
+
+from annotate import __version__
+from annotate.commands.clevrskills import clevrskills_app
+from annotate.commands.validate import validate
+
+app = typer.Typer(
+    name="annotate",
+    help="Offline chain-of-thought annotation of robot demonstrations for Hybrid Training (HyT).",
+    no_args_is_help=True,
+    rich_markup_mode="rich",
+    context_settings={"help_option_names": ["-h", "--help"]},
+    epilog=(
+        "Examples:\n\n"
+        "  annotate clevrskills                       # the bundled samples -> ./annotations/clevrskills\n\n"
+        "  annotate clevrskills --input /data/clevrskills --demos 3000 --out runs/cs3000 --workers 8\n\n"
+        "  annotate validate runs/cs3000\n\n"
+        "Exit status: 0 all annotated / valid, 3 some episodes rejected, 2 usage error, 1 invalid dataset."
+    ),
+)
+app.add_typer(clevrskills_app, name="clevrskills")
+app.command(epilog="Example:\n\n  annotate validate runs/cs3000")(validate)
+
+
+@app.callback(invoke_without_command=True)
+def _root(version: Annotated[bool, typer.Option("--version", help="Print the version and exit.")] = False) -> None:
+    if version:
+        typer.echo(f"hyt-annotate {__version__}")
+        raise typer.Exit(0)
+
+
+def main() -> None:
+    app()
+
+
+if __name__ == "__main__":
+    main()
