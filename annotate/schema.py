@@ -19,6 +19,8 @@ import pyarrow as pa
 from annotate.resources import resource_dir
 
 IMAGE_TYPE = pa.struct([("bytes", pa.binary()), ("path", pa.string())])
+# Labelled 2D boxes in pixels of the stored image: [{name, bbox: [x1, y1, x2, y2]}, ...].
+BOXES_TYPE = pa.list_(pa.struct([("name", pa.string()), ("bbox", pa.list_(pa.int32(), 4))]))
 _SCALARS: dict[str, pa.DataType] = {
     "float32": pa.float32(),
     "float64": pa.float64(),
@@ -84,6 +86,8 @@ def arrow_type(type_str: str, dims: dict[str, int]) -> pa.DataType:
     """'float32' -> pa.float32(); 'float32[state_dim]' -> fixed_size_list(float32, dims[...])."""
     if type_str == "image":
         return IMAGE_TYPE
+    if type_str == "boxes":
+        return BOXES_TYPE
     if type_str in _SCALARS:
         return _SCALARS[type_str]
     m = _LIST_RE.match(type_str)
