@@ -121,13 +121,15 @@ def _work(ref: EpisodeRef, spec: SourceSpec, schema: pa.Schema, out: Path) -> di
     return sidecar | {"status": "ok"}
 
 
+def _is_ours(out: Path) -> bool:
+    return read_manifest(out) is not None or Staging(out).exists() or (out / BUILDING).exists()
+
+
 def _check_out(out: Path, fingerprint: str, overwrite: bool) -> str:
     """Decide what to do with the output folder: 'fresh', 'resume' or 'complete'."""
     manifest = read_manifest(out)
     staging = Staging(out)
-    ours = manifest is not None or staging.exists() or (out / BUILDING).exists()
-    if out.exists() and any(p.name != ".lock" for p in out.iterdir()) and not ours:
-        raise UsageError(f"--out {out} is not empty and holds no hyt-annotate dataset; choose another folder")
+    ours = _is_ours(out)
     if overwrite and ours:
         for name in ("data", "meta", STAGING, BUILDING):
             shutil.rmtree(out / name, ignore_errors=True)
@@ -165,11 +167,25 @@ def run(
     console: Console | None = None,
     progress: bool = True,
 ) -> RunSummary:
-    console = console or Console(stderr=True)
     start = time.perf_counter()
     keys = [r.key for r in selected]
     fingerprint = run_fingerprint(spec, keys, selection)
+    if out.exists() and any(p.name != ".lock" for p in out.iterdir()) and not _is_ours(out):
+        raise UsageError(f"--out {out} is not empty and holds no hyt-annotate dataset; choose another folder")
     out.mkdir(parents=True, exist_ok=True)
+    try:
+        return _run_locked(spec, selected, out, workers=workers, listed=listed, listing_rejects=listing_rejects,
+                           selection=selection, input_path=input_path, command=command, file_mb=file_mb,
+                           overwrite=overwrite, console=console or Console(stderr=True), progress=progress,
+                           fingerprint=fingerprint, keys=keys, start=start)
+    finally:
+        (out / ".lock").unlink(missing_ok=True)
+
+
+def _run_locked(spec: SourceSpec, selected: list[EpisodeRef], out: Path, *, workers: int, listed: int,
+                listing_rejects: list[dict[str, str]], selection: dict[str, Any], input_path: Path, command: str,
+                file_mb: float, overwrite: bool, console: Console, progress: bool, fingerprint: str,
+                keys: list[str], start: float) -> RunSummary:
     with open(out / ".lock", "w") as lock:
         try:
             fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -231,7 +247,6 @@ def run(
                                    spec.image_size if spec.with_images else None, file_mb)
         assemble(out, staging, keys, dataset_spec, manifest, spec.episode_fields)
         staging.remove()
-    (out / ".lock").unlink(missing_ok=True)
     return RunSummary(out, listed, len(selected), len(ok), len(rejects), frames, resumed,
                       time.perf_counter() - start, rejects)
 

@@ -24,6 +24,7 @@ _ALLOWED: frozenset[tuple[str, str]] = frozenset(
     )]
     + [(m, n) for m in ("numpy.core.multiarray", "numpy._core.multiarray")
        for n in ("_reconstruct", "scalar")]
+    + [(m, "_frombuffer") for m in ("numpy.core.numeric", "numpy._core.numeric")]  # protocol 5 arrays
     + [("numpy", "ndarray"), ("numpy", "dtype"), ("_codecs", "encode")]
 )
 _ALLOWED_MODULE_PREFIXES = ("numpy.dtypes",)  # numpy >= 1.25 dtype classes (Float64DType, ...)
@@ -46,6 +47,8 @@ class _RestrictedUnpickler(pickle.Unpickler):
         self._path = path
 
     def find_class(self, module: str, name: str) -> Any:
+        if module == "__builtin__":  # protocol <= 2 pickles name builtins the Python 2 way
+            module = "builtins"
         if (module, name) in _ALLOWED or module.startswith(_ALLOWED_MODULE_PREFIXES):
             return super().find_class(module, name)
         raise ForbiddenPickleError(self._path, module, name)

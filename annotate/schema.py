@@ -65,7 +65,7 @@ class FrameSchema:
         with_images: bool,
         extra_fields: tuple[pa.Field, ...] = (),
     ) -> pa.Schema:
-        """The Arrow schema of one dataset's frame rows.
+        """The Arrow schema of one dataset's frame rows (fields in the order of schemas/frame.json).
 
         `dims` resolves named dimensions (state_dim, action_dim); `extra_fields` are a source's
         own pass-through columns (a LeRobot input's extra features), appended after ours.
@@ -74,7 +74,10 @@ class FrameSchema:
         for spec in self.fields:
             if not spec.applies_to(source) or (spec.optional and not with_images and spec.type == "image"):
                 continue
-            out.append(pa.field(spec.name, arrow_type(spec.type, dims), nullable=spec.nullable))
+            # Every Parquet field is declared nullable, as Hugging Face datasets and LeRobot write
+            # them (datasets only honours the stored features when the fields match its own);
+            # the schema's `nullable: false` is enforced by `annotate validate` instead.
+            out.append(pa.field(spec.name, arrow_type(spec.type, dims)))
         names = {f.name for f in out}
         clash = [f.name for f in extra_fields if f.name in names]
         if clash:
@@ -150,5 +153,5 @@ def hf_feature(t: pa.DataType) -> dict[str, Any]:
         return {"_type": "List", "feature": hf_feature(t.value_type)}
     if pa.types.is_struct(t):
         return {f.name: hf_feature(f.type) for f in t}
-    dtype = {"bool": "bool", "string": "string", "binary": "binary"}.get(str(t), str(t))
+    dtype = {"float": "float32", "double": "float64", "halffloat": "float16"}.get(str(t), str(t))
     return {"_type": "Value", "dtype": dtype}

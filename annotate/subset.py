@@ -14,9 +14,11 @@ key. Adding episodes to the input never reorders the ones already ranked within 
 from __future__ import annotations
 
 import hashlib
+import re
 from collections import defaultdict
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 from annotate.episode import EpisodeRef
 
@@ -28,7 +30,7 @@ class SubsetTooLarge(ValueError):
     pass
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, order=True)
 class Stratum:
     group: str
     num_objects: int
@@ -38,34 +40,50 @@ def _rank(seed: int, key: str) -> str:
     return hashlib.sha256(f"{seed}:{key}".encode()).hexdigest()
 
 
+def _interleave(weights: dict[Any, float], sizes: dict[Any, int]) -> list[Any]:
+    """A sequence of keys in which every prefix holds each key as close to its weight share as
+    integers allow (largest deficit first); a key stops appearing once `sizes` of it are used,
+    and the others share its weight from then on."""
+    taken = {k: 0 for k in weights}
+    active = [k for k in sorted(weights) if sizes[k] > 0]
+    out: list[Any] = []
+    while active:
+        total = sum(weights[k] for k in active)
+        n = len(out) + 1
+        best = max(active, key=lambda k: (weights[k] / total * n - taken[k], -active.index(k)))
+        out.append(best)
+        taken[best] += 1
+        if taken[best] == sizes[best]:
+            active.remove(best)
+    return out
+
+
 def priority_order(refs: Sequence[EpisodeRef], seed: int = 0) -> list[EpisodeRef]:
-    """All episodes in the order `--demos` takes them: the first N are the N-subset."""
+    """All episodes in the order `--demos` takes them: the first N are the N-subset.
+
+    Two levels, as the paper subsamples: task groups take equal turns, and within a group the
+    object counts take turns by their weights, so group totals differ by at most one and a
+    group's split is within one episode of 25 / 50 / 25 for every N.
+    """
     strata: dict[Stratum, list[EpisodeRef]] = defaultdict(list)
     for ref in refs:
         strata[Stratum(ref.group, ref.num_objects)].append(ref)
     for members in strata.values():
         members.sort(key=lambda r: _rank(seed, r.key))
     groups = sorted({s.group for s in strata})
-    group_weight = {g: 1.0 / len(groups) for g in groups}
-    weight: dict[Stratum, float] = {}
+    within: dict[str, list[Stratum]] = {}
     for g in groups:
-        inside = [s for s in strata if s.group == g]
-        total = sum(OBJECT_WEIGHTS.get(s.num_objects, 1.0) for s in inside)
-        for s in inside:
-            weight[s] = group_weight[g] * OBJECT_WEIGHTS.get(s.num_objects, 1.0) / total
-
-    order: list[EpisodeRef] = []
+        inside = {s: OBJECT_WEIGHTS.get(s.num_objects, 1.0) for s in strata if s.group == g}
+        within[g] = _interleave(inside, {s: len(strata[s]) for s in inside})
+    group_turns = _interleave({g: 1.0 for g in groups}, {g: len(within[g]) for g in groups})
+    position = {g: 0 for g in groups}
     taken = {s: 0 for s in strata}
-    active = sorted(strata, key=lambda s: (s.group, s.num_objects))
-    while active:
-        # Renormalise over strata that still have episodes, so exhausted ones do not stall.
-        total_w = sum(weight[s] for s in active)
-        n = len(order) + 1
-        best = max(active, key=lambda s: (weight[s] / total_w * n - taken[s], -active.index(s)))
-        order.append(strata[best][taken[best]])
-        taken[best] += 1
-        if taken[best] == len(strata[best]):
-            active.remove(best)
+    order: list[EpisodeRef] = []
+    for g in group_turns:
+        stratum = within[g][position[g]]
+        position[g] += 1
+        order.append(strata[stratum][taken[stratum]])
+        taken[stratum] += 1
     return order
 
 
@@ -83,8 +101,6 @@ def select(refs: Sequence[EpisodeRef], demos: int | None, seed: int = 0) -> list
 
 def natural_key(key: str) -> tuple:
     """'traj_2' before 'traj_10'."""
-    import re
-
     return tuple(int(p) if p.isdigit() else p for p in re.split(r"(\d+)", key))
 
 

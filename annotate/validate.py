@@ -26,6 +26,7 @@ from annotate.schema import IMAGE_TYPE, frame_schema, json_schema
 from annotate.video import jpeg_size
 
 MAX_PER_KIND = 10
+_REQUIRED = frozenset(f.name for f in frame_schema().fields if not f.nullable)
 
 
 class _Problems:
@@ -200,6 +201,9 @@ def _check_episode(table: pa.Table, where: str, expected_episode: int, next_inde
         problems.add("episode", f"{where}: empty row group")
         return next_index
     cols = set(table.column_names)
+    for name in cols:
+        if name in _REQUIRED and table.column(name).null_count:
+            problems.add("values", f"{where}: {name} has {table.column(name).null_count} nulls; the schema does not allow any")
 
     def col(name: str) -> np.ndarray | None:
         return table.column(name).to_numpy(zero_copy_only=False) if name in cols else None
