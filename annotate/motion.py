@@ -52,6 +52,7 @@ def _phrase_table() -> np.ndarray:
 
 PHRASES = _phrase_table()
 CLOSE_CODE = 13
+_CODE_WEIGHTS = np.array([9.0, 3.0, 1.0])
 
 
 def direction_codes(displacement: np.ndarray, thresholds: MotionThresholds = MotionThresholds()) -> np.ndarray:
@@ -62,17 +63,14 @@ def direction_codes(displacement: np.ndarray, thresholds: MotionThresholds = Mot
     close = thresholds.close_cm / 100.0
     axis = thresholds.axis_cm / 100.0
     absd = np.abs(d)
-    signs = np.where(absd >= axis, np.sign(d), 0.0)
+    speaks = absd >= axis
+    far = np.einsum("ij,ij->i", d, d) >= close * close
     # A step far enough to move but with no axis over the threshold: the dominant axis speaks.
-    far = np.linalg.norm(d, axis=1) >= close
-    silent = far & ~signs.any(axis=1)
-    if silent.any():
-        dominant = np.argmax(absd[silent], axis=1)
-        fix = np.zeros((int(silent.sum()), 3))
-        fix[np.arange(fix.shape[0]), dominant] = np.sign(d[silent, dominant])
-        signs[silent] = fix
-    signs[~far] = 0.0
-    return (9 * signs[:, 0] + 3 * signs[:, 1] + signs[:, 2] + 13).astype(np.int8)
+    silent = np.flatnonzero(far & ~speaks.any(axis=1))
+    if silent.size:
+        speaks[silent, absd[silent].argmax(axis=1)] = True
+    speaks &= far[:, None]
+    return ((np.sign(d) * speaks) @ _CODE_WEIGHTS + 13).astype(np.int8)
 
 
 def direction_words(displacement: np.ndarray, thresholds: MotionThresholds = MotionThresholds()) -> np.ndarray:

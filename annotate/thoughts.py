@@ -9,14 +9,14 @@ episode, not one per step.
 from __future__ import annotations
 
 import hashlib
-from functools import cache
+from functools import cache, lru_cache
 from typing import Any
 
 import jinja2
 import numpy as np
 
 from annotate.episode import Segment
-from annotate.motion import CLOSE_CODE, PHRASES, MotionThresholds, direction_codes, displacement_to_segment_end
+from annotate.motion import PHRASES, MotionThresholds, direction_codes, displacement_to_segment_end
 from annotate.resources import resource_dir
 
 
@@ -44,6 +44,12 @@ def template_hash(*templates: str) -> str:
     return h.hexdigest()[:16]
 
 
+@lru_cache(maxsize=65536)
+def _thought(subtask: str, move: str | None) -> str:
+    """Rendered once per distinct pair per process: subtasks repeat across episodes."""
+    return render("thought.j2", subtask=subtask, move=move)
+
+
 def task_prompt(task: str) -> str:
     """The paper's 'What should the robot do to {task}?' for a task description."""
     task = task.strip().rstrip(".")
@@ -58,15 +64,14 @@ def step_labels(
     """Per-step subtask and motion columns for a tiling of the episode into segments.
 
     `positions` are the T+1 end-effector positions (world frame, metres) of the observations.
-    Returns the schema's subtask, subtask_index, subtask_kind, moving, move, motion and thought
-    columns, each of length T (move / motion / thought hold None where the schema allows null).
+    Returns the schema's subtask, subtask_index, subtask_kind, moving, move, thought columns and
+    `motion` as (values, moving mask), each of length T; move / thought hold None where null.
     """
-    starts = np.fromiter((s.start for s in segments), dtype=np.int64, count=len(segments))
-    stops = np.fromiter((s.stop for s in segments), dtype=np.int64, count=len(segments))
+    bounds = np.array([(s.start, s.stop, s.moving) for s in segments], dtype=np.int64)
+    starts, stops, moving_seg = bounds[:, 0], bounds[:, 1], bounds[:, 2].astype(bool)
     lengths = stops - starts
     seg_of_step = np.repeat(np.arange(len(segments), dtype=np.int32), lengths)
-    moving_seg = np.fromiter((s.moving for s in segments), dtype=bool, count=len(segments))
-    moving = moving_seg[seg_of_step]
+    moving = np.repeat(moving_seg, lengths)
 
     displacement = displacement_to_segment_end(positions, starts, stops)
     codes = direction_codes(displacement, thresholds).astype(np.int32)
@@ -74,22 +79,22 @@ def step_labels(
 
     texts = np.array([s.text for s in segments], dtype=object)
     kinds = np.array([s.kind for s in segments], dtype=object)
-    # One render per distinct (segment, direction) pair.
-    pair = seg_of_step.astype(np.int64) * 32 + (codes + 1)
-    uniq, inverse = np.unique(pair, return_inverse=True)
-    rendered = np.empty(len(uniq), dtype=object)
-    for i, p in enumerate(uniq):
-        seg, code = int(p // 32), int(p % 32) - 1
-        rendered[i] = render("thought.j2", subtask=texts[seg], move=PHRASES[code] if code >= 0 else None)
+    # One render per run of equal (segment, direction): a handful per episode.
+    pair = seg_of_step * 32 + codes
+    run_start = np.flatnonzero(np.concatenate(([True], pair[1:] != pair[:-1])))
+    run_len = np.diff(np.append(run_start, len(pair)))
+    run_text = [
+        _thought(texts[seg_of_step[i]], PHRASES[codes[i]] if codes[i] >= 0 else None) for i in run_start.tolist()
+    ]
+    thought = np.repeat(np.array(run_text, dtype=object), run_len)
 
-    move = np.where(moving, PHRASES[np.where(moving, codes, CLOSE_CODE)], None)
-    motion = displacement.astype(np.float32)
+    move = np.where(moving, PHRASES[codes], None)  # codes are -1 off moving steps: masked here
     return {
-        "thought": rendered[inverse],
+        "thought": thought,
         "subtask": texts[seg_of_step],
         "subtask_index": seg_of_step,
         "subtask_kind": kinds[seg_of_step],
         "moving": moving,
         "move": move,
-        "motion": (motion, moving),  # values and validity mask (null where not moving)
+        "motion": (displacement.astype(np.float32), moving),  # values, and where they are not null
     }
