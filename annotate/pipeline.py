@@ -16,7 +16,8 @@ import multiprocessing as mp
 import shutil
 import time
 import traceback
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
@@ -151,6 +152,22 @@ def _check_out(out: Path, fingerprint: str, overwrite: bool) -> str:
     return "fresh"
 
 
+@contextmanager
+def _exclusive(out: Path) -> Iterator[None]:
+    """One run per output folder at a time (an advisory lock, removed when the run ends)."""
+    out.mkdir(parents=True, exist_ok=True)
+    lock_path = out / ".lock"
+    with open(lock_path, "w") as lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise UsageError(f"another annotate run is writing to {out}; wait for it or choose another --out") from None
+        try:
+            yield
+        finally:
+            lock_path.unlink(missing_ok=True)
+
+
 def run(
     spec: SourceSpec,
     selected: list[EpisodeRef],
@@ -168,29 +185,12 @@ def run(
     progress: bool = True,
 ) -> RunSummary:
     start = time.perf_counter()
+    console = console or Console(stderr=True)
     keys = [r.key for r in selected]
     fingerprint = run_fingerprint(spec, keys, selection)
     if out.exists() and any(p.name != ".lock" for p in out.iterdir()) and not _is_ours(out):
         raise UsageError(f"--out {out} is not empty and holds no hyt-annotate dataset; choose another folder")
-    out.mkdir(parents=True, exist_ok=True)
-    try:
-        return _run_locked(spec, selected, out, workers=workers, listed=listed, listing_rejects=listing_rejects,
-                           selection=selection, input_path=input_path, command=command, file_mb=file_mb,
-                           overwrite=overwrite, console=console or Console(stderr=True), progress=progress,
-                           fingerprint=fingerprint, keys=keys, start=start)
-    finally:
-        (out / ".lock").unlink(missing_ok=True)
-
-
-def _run_locked(spec: SourceSpec, selected: list[EpisodeRef], out: Path, *, workers: int, listed: int,
-                listing_rejects: list[dict[str, str]], selection: dict[str, Any], input_path: Path, command: str,
-                file_mb: float, overwrite: bool, console: Console, progress: bool, fingerprint: str,
-                keys: list[str], start: float) -> RunSummary:
-    with open(out / ".lock", "w") as lock:
-        try:
-            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            raise UsageError(f"another annotate run is writing to {out}; wait for it or choose another --out") from None
+    with _exclusive(out):
         state = _check_out(out, fingerprint, overwrite)
         if state == "complete":
             m = read_manifest(out)
