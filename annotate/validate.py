@@ -22,6 +22,7 @@ import pyarrow.parquet as pq
 
 from annotate.dataset import STAGING, data_files
 from annotate.motion import PHRASES
+from annotate.resources import resource_dir
 from annotate.schema import IMAGE_TYPE, frame_schema, json_schema
 from annotate.video import jpeg_size
 
@@ -142,6 +143,11 @@ def validate_dataset(root: str | Path) -> list[str]:
     for name, actual_v in (("total_episodes", total_episodes), ("total_frames", total_frames), ("total_tasks", len(tasks) if tasks is not None else None)):
         if actual_v is not None and info.get(name) != actual_v:
             problems.add("totals", f"meta/info.json: {name} = {info.get(name)}, the data has {actual_v}")
+    if episodes_meta:
+        described = {f["name"] for f in json.loads((resource_dir("schemas") / "episodes.json").read_text())["fields"]}
+        missing = [n for n in described if not n.startswith("hyt/") and n not in episodes_meta[0]]
+        if missing:
+            problems.add("episodes", f"meta/episodes: columns {sorted(missing)} are missing")
     if episodes_meta is not None and len(episodes_meta) != total_episodes:
         problems.add("totals", f"meta/episodes: {len(episodes_meta)} rows, the data has {total_episodes} episodes")
     if manifest is not None:
@@ -153,6 +159,7 @@ def validate_dataset(root: str | Path) -> list[str]:
         if counts.get("rejected") != len(manifest.get("rejects", [])):
             problems.add("totals", "meta/manifest.json: counts.rejected differs from the number of rejects listed")
     if stats is not None:
+        _check_json_schema(root / "meta" / "stats.json", stats, "stats", problems)
         for name in ("observation.state", "action"):
             if name not in stats and total_episodes:
                 problems.add("stats", f"meta/stats.json: no statistics for {name}")
