@@ -176,7 +176,7 @@ class DatasetSpec:
 
 
 class _ShardWriter:
-    """Writes row groups into data/chunk-XXX/file-XXX.parquet, rolling over at `file_mb`."""
+    """Writes row groups into data/chunk-NNN/file-NNN.parquet, rolling over at `file_mb`."""
 
     def __init__(self, root: Path, schema: pa.Schema, file_mb: float) -> None:
         self.root, self.file_mb = root, file_mb
