@@ -29,7 +29,7 @@ import os
 import re
 import shutil
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -72,6 +72,9 @@ def to_arrow(values: Any, field: pa.Field) -> pa.Array:
     images take a list of JPEG bytes; strings take a sequence where None means null.
     """
     t = field.type
+    if isinstance(values, (pa.Array, pa.ChunkedArray)):  # a source's pass-through column, as read
+        arr = values.combine_chunks() if isinstance(values, pa.ChunkedArray) else values
+        return arr if arr.type.equals(t) else arr.cast(t)
     if t == IMAGE_TYPE:
         data = pa.array(values, type=pa.binary())
         return pa.StructArray.from_arrays([data, pa.nulls(len(data), pa.string())], fields=list(t))
@@ -173,6 +176,7 @@ class DatasetSpec:
     feature_names: dict[str, list[str]]  # names of vector entries, e.g. observation.state
     image_size: int | None
     file_mb: float = 100.0
+    image_shapes: dict[str, tuple[int, int, int]] = field(default_factory=dict)  # per column, overrides image_size
 
 
 class _ShardWriter:
@@ -328,7 +332,7 @@ def _write_episodes(path: Path, rows: list[dict[str, Any]], episode_fields: list
 def _info_json(spec: DatasetSpec, episodes: int, frames: int, tasks: int, data_files: int) -> dict[str, Any]:
     features: dict[str, Any] = {}
     for f in spec.schema:
-        shape = (spec.image_size, spec.image_size, 3) if f.type == IMAGE_TYPE else None
+        shape = spec.image_shapes.get(f.name) or ((spec.image_size, spec.image_size, 3) if f.type == IMAGE_TYPE else None)
         features[f.name] = lerobot_feature(f, spec.feature_names.get(f.name), shape)
     return {
         "codebase_version": "v3.0",

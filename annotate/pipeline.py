@@ -59,6 +59,8 @@ class SourceSpec:
     with_images: bool
     image_size: int | None
     extra_fields: tuple[pa.Field, ...] = ()
+    # (height, width, channels) of pass-through image columns that are not --image-size squares.
+    image_shapes: dict[str, tuple[int, int, int]] = field(default_factory=dict)
 
     def schema(self) -> pa.Schema:
         return frame_schema().arrow_schema(self.name, self.dims, self.with_images, self.extra_fields)
@@ -228,7 +230,7 @@ def run(
                     "episodes_per_s": round(done_now / elapsed, 3) if elapsed > 0 else None},
         }
         dataset_spec = DatasetSpec(spec.name, spec.fps, spec.robot_type, schema, spec.feature_names,
-                                   spec.image_size if spec.with_images else None, file_mb)
+                                   spec.image_size if spec.with_images else None, file_mb, spec.image_shapes)
         assemble(out, staging, keys, dataset_spec, manifest, spec.episode_fields)
         staging.remove()
     (out / ".lock").unlink(missing_ok=True)

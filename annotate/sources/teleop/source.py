@@ -1,0 +1,472 @@
+"""`annotate teleop`: teleoperated pick-and-place demos -> HyT thoughts per 10 Hz step.
+
+Per episode, as the paper's appendix does it: resample the recording (60 Hz) to --fps-out (10 Hz)
+from its timestamps, build actions [dx, dphi, gripper] from consecutive end-effector poses, drop
+no-motion steps, find grasp / release and the three keyframes from the gripper, and label the
+four subtasks ("Move to the {obj1}", "Pick up the {obj1}", "Move {position} the {obj2}", "Place
+object {position} the {obj2}"), with "move: {direction}" on the two moving ones.
+
+How the source's own columns map onto the output (after resampling and filtering, so row t is
+the recorded row `source.frame_index[t]`):
+
+* observation.state = [x, y, z, roll, pitch, yaw, gripper] of the recorded row (radians, the
+  robot base frame of the recording), action = [dx, dy, dz, droll, dpitch, dyaw, gripper] to the
+  next kept row (see actions.py); timestamp / frame_index / episode_index / index / task_index
+  are rebuilt at --fps-out; the recorded time and row are kept as source.timestamp and
+  source.frame_index.
+* Every other column of a LeRobot input passes through under its own name, or as
+  `source.<name>` where ours has that name (its observation.state and action become
+  source.observation.state and source.action). Plain recordings pass through the columns every
+  episode file has, except the ones read as time / position / orientation / gripper.
+* Cameras: with --images jpeg the --camera stream (default: the first one) becomes
+  observation.images.base at --image-size, like every source; other LeRobot cameras pass through
+  under their own names (stored image bytes as they are, video frames decoded to JPEG).
+
+Row t pairs observation t with action t; the final observation (after the last action) is not a
+row, but it is the end point of the last subtask for the motion words.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+
+from annotate.episode import AnnotatedEpisode, EpisodeError, EpisodeRef, check_finite
+from annotate.motion import MotionThresholds
+from annotate.schema import IMAGE_TYPE, frame_schema
+from annotate.sources.teleop import lerobot, plain
+from annotate.sources.teleop.actions import ACTION_NAMES, StillTolerance, filter_no_motion
+from annotate.sources.teleop.columns import Catalog, ColumnError, Pick, extract, resolve_role
+from annotate.sources.teleop.frames import image_bytes_to_jpeg, video_frames_at, video_frames_by_index
+from annotate.sources.teleop.instruction import InstructionError, parse_instruction
+from annotate.sources.teleop.keyframes import GripperThresholds, KeyframeError, closure, find_keyframes, subtask_segments
+from annotate.sources.teleop.layout import LEROBOT_INDEX_COLUMNS, PLAIN, Camera, InputLayout, LayoutError, detect_kind
+from annotate.sources.teleop.resample import TimestampError, resample
+from annotate.sources.teleop.rotations import quat_to_rpy, wrap_angle
+from annotate.thoughts import step_labels, task_prompt
+
+NAME = "teleop"
+STATE_NAMES = ["x", "y", "z", "roll", "pitch", "yaw", "gripper"]
+BASE_IMAGE = "observation.images.base"
+EPISODE_FIELDS = [
+    "source_key", "source_format", "source_episode_index", "task_group", "num_objects", "obj1", "position", "obj2",
+    "source_fingerprint", "fps_in", "source_rows", "resampled_steps", "no_motion_filtered", "grasp_attempts",
+    "near_grasp_step", "grasp_step", "near_release_step", "release_step",
+    "near_grasp_time_s", "grasp_time_s", "near_release_time_s", "release_time_s", "num_subtasks",
+]
+KEYFRAME_LABELS = ("near_grasp", "grasp", "near_release", "release")
+
+
+# --------------------------------------------------------------------------- options
+
+
+@dataclass(frozen=True)
+class Columns:
+    """The resolved roles: which spec each one resolved to and its picks."""
+
+    timestamp: tuple[str, tuple[Pick, ...]] | None
+    position: tuple[str, tuple[Pick, ...]]
+    orientation: tuple[str, tuple[Pick, ...]]
+    gripper: tuple[str, tuple[Pick, ...]]
+
+    def used(self) -> set[str]:
+        roles = [self.position, self.orientation, self.gripper] + ([self.timestamp] if self.timestamp else [])
+        return {p.column for _, picks in roles for p in picks}
+
+    def as_dict(self) -> dict[str, str | None]:
+        return {"timestamp": self.timestamp[0] if self.timestamp else None, "position": self.position[0],
+                "orientation": self.orientation[0], "gripper": self.gripper[0]}
+
+
+@dataclass(frozen=True)
+class Passthrough:
+    """One source column written alongside ours: where it comes from and what it is called."""
+
+    source: str
+    name: str
+    type: pa.DataType
+    camera: Camera | None = None  # set for camera streams (written as images)
+
+
+@dataclass(frozen=True)
+class TeleopOptions:
+    layout: InputLayout
+    columns: Columns
+    fps_out: float = 10.0
+    fps_in: float | None = None
+    keyframe_cm: float = 3.0
+    angles: str = "rad"  # rad | deg, for roll / pitch / yaw columns
+    quat_order: str = "xyzw"  # component order of a 4-value orientation
+    gripper_open_value: float = 1.0
+    gripper_closed_value: float = 0.0
+    gripper: GripperThresholds = GripperThresholds()
+    still: StillTolerance = StillTolerance()
+    max_gap_s: float = 0.5
+    axes: str = "x,y,z"  # recording axes that point forward, left, up
+    images: str = "jpeg"
+    image_size: int = 224
+    camera: str | None = None  # base camera key, resolved by make_options
+    thresholds: MotionThresholds = MotionThresholds()
+    passthrough: tuple[Passthrough, ...] = field(default=())
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "input_format": self.layout.kind, "columns": self.columns.as_dict(), "fps_out": self.fps_out,
+            "fps_in": self.fps_in, "keyframe_cm": self.keyframe_cm, "angles": self.angles, "quat_order": self.quat_order,
+            "gripper_open_value": self.gripper_open_value, "gripper_closed_value": self.gripper_closed_value,
+            "close_at": self.gripper.close_at, "open_at": self.gripper.open_at, "max_attempts": self.gripper.max_attempts,
+            "still_m": self.still.still_m, "still_rad": self.still.still_rad, "still_gripper": self.still.still_gripper,
+            "max_gap_s": self.max_gap_s, "axes": self.axes, "images": self.images, "image_size": self.image_size,
+            "camera": self.camera, "close_cm": self.thresholds.close_cm, "axis_cm": self.thresholds.axis_cm,
+            "passthrough": {p.name: p.source for p in self.passthrough},
+        }
+
+
+def parse_axes(axes: str) -> tuple[np.ndarray, np.ndarray]:
+    """'x,y,z' / '-y,x,z' -> (column index, sign) of the recording axis along forward, left, up."""
+    items = [a.strip().lower() for a in axes.split(",")]
+    if len(items) != 3 or sorted(a.lstrip("+-") for a in items) != ["x", "y", "z"]:
+        raise ValueError(f"--axes {axes!r}: give the recording axes along forward, left, up, e.g. x,y,z or -y,x,z")
+    index = np.array(["xyz".index(a.lstrip("+-")) for a in items])
+    sign = np.array([-1.0 if a.startswith("-") else 1.0 for a in items])
+    return index, sign
+
+
+def reserved_names() -> set[str]:
+    return {f.name for f in frame_schema().fields if f.applies_to(NAME)}
+
+
+def _out_name(name: str, taken: set[str]) -> str:
+    return f"source.{name}" if name in taken else name
+
+
+def make_options(layout: InputLayout, specs: dict[str, str | None], **kwargs: Any) -> TeleopOptions:
+    """Resolve the column roles and the pass-through columns of an input; ColumnError / ValueError
+    with what to do when they cannot be resolved."""
+    catalog = Catalog.from_schema(layout.schema, layout.names, layout.vector_sizes)
+    fps_in = kwargs.get("fps_in")
+    try:
+        ts = resolve_role("timestamp", specs.get("timestamp"), catalog)
+    except ColumnError:
+        if specs.get("timestamp") or fps_in is None:
+            raise
+        ts = None  # no timestamp column: rows are 1 / --fps-in apart
+    columns = Columns(
+        timestamp=(ts[0], tuple(ts[1])) if ts else None,
+        position=_frozen(resolve_role("position", specs.get("position"), catalog)),
+        orientation=_frozen(resolve_role("orientation", specs.get("orientation"), catalog)),
+        gripper=_frozen(resolve_role("gripper", specs.get("gripper"), catalog)),
+    )
+    parse_axes(kwargs.get("axes", "x,y,z"))
+    images = kwargs.get("images", "jpeg")
+    camera = kwargs.pop("camera", None)
+    if images == "jpeg" and layout.cameras:
+        keys = [c.key for c in layout.cameras]
+        if camera is None:
+            camera = keys[0]
+        elif camera not in keys:
+            raise ValueError(f"--camera {camera!r} is not a camera of {layout.root}; cameras: {', '.join(keys)}")
+    elif camera is not None and images == "jpeg":
+        raise ValueError(f"--camera {camera!r}: {layout.root} has no cameras")
+    else:
+        camera = None
+    taken = reserved_names()
+    passthrough: list[Passthrough] = []
+    camera_keys = {c.key for c in layout.cameras}
+    if layout.kind == PLAIN:
+        used = columns.used()
+        for name in layout.common:
+            if name not in used:
+                passthrough.append(Passthrough(name, _out_name(name, taken), layout.schema.field(name).type))
+    else:
+        for f in layout.schema:
+            if f.name in LEROBOT_INDEX_COLUMNS or f.name in camera_keys:
+                continue
+            passthrough.append(Passthrough(f.name, _out_name(f.name, taken), f.type))
+    if camera is not None:
+        for cam in layout.cameras:
+            if cam.key != camera:
+                passthrough.append(Passthrough(cam.key, _out_name(cam.key, taken), IMAGE_TYPE, cam))
+    return TeleopOptions(layout=layout, columns=columns, camera=camera, passthrough=tuple(passthrough),
+                         images=images if camera is not None else "none", **{k: v for k, v in kwargs.items() if k != "images"})
+
+
+def _frozen(resolved: tuple[str, list[Pick]]) -> tuple[str, tuple[Pick, ...]]:
+    return resolved[0], tuple(resolved[1])
+
+
+# --------------------------------------------------------------------------- listing
+
+
+def open_input(root: Path) -> tuple[InputLayout, list[EpisodeRef], list[dict[str, str]]]:
+    """The input's layout, a cheap ref per episode, and the episodes refused while listing."""
+    root = Path(root)
+    if not root.is_dir():
+        raise LayoutError(f"--input {root} is not a folder")
+    kind = detect_kind(root)
+    if kind is None:
+        raise LayoutError(
+            f"--input {root} is neither a LeRobot dataset (meta/info.json) nor a folder of plain recordings "
+            f"with an episodes file ({', '.join(plain.EPISODES_FILES)})"
+        )
+    if kind == PLAIN:
+        eps, rejects = plain.read_episodes_file(root)
+        layout, more = plain.open_layout(root, eps)
+        rejects += more
+        bad = {r["episode"] for r in more}
+        refs = [EpisodeRef(NAME, ep.key, ep.file, "teleop", 2, plain.signature(ep)) for ep in eps if ep.key not in bad]
+        return layout, refs, rejects
+    layout = lerobot.open_layout(root, kind)
+    refs = [EpisodeRef(NAME, lerobot.episode_key(ep.index), ep.data_file, "teleop", 2, lerobot.signature(ep))
+            for ep in lerobot.episodes(layout)]
+    return layout, refs, []
+
+
+@lru_cache(maxsize=4)
+def _plain_episodes(root: str, stamp: tuple[int, int]) -> dict[str, plain.PlainEpisode]:
+    eps, _ = plain.read_episodes_file(Path(root))
+    return {ep.key: ep for ep in eps}
+
+
+def _plain_episode(layout: InputLayout, key: str) -> plain.PlainEpisode:
+    path = plain.find_episodes_file(layout.root)
+    st = path.stat() if path else None
+    found = _plain_episodes(str(layout.root), (st.st_mtime_ns, st.st_size) if st else (0, 0)).get(key)
+    if found is None:
+        raise EpisodeError(layout.root, f"episode {key} is no longer in the episodes file")
+    return found
+
+
+# --------------------------------------------------------------------------- one episode
+
+
+@dataclass
+class _Loaded:
+    file: Path
+    task: str
+    table: pa.Table
+    fingerprint: str
+    source_index: int
+    lerobot_episode: lerobot.LeRobotEpisode | None = None
+    plain_episode: plain.PlainEpisode | None = None
+
+
+def _load(ref: EpisodeRef, layout: InputLayout) -> _Loaded:
+    if layout.kind == PLAIN:
+        ep = _plain_episode(layout, ref.key)
+        return _Loaded(ep.file, ep.task, plain.read_table(layout, ep), plain.fingerprint(ep), -1, plain_episode=ep)
+    ep = lerobot.episode_by_key(layout, ref.key)
+    if len(ep.tasks) != 1:
+        raise EpisodeError(ep.data_file, f"episode {ep.index} has {len(ep.tasks)} tasks {list(ep.tasks)}; a teleop episode needs exactly one")
+    table = lerobot.read_episode_table(layout, ep)
+    return _Loaded(ep.data_file, ep.tasks[0], table, lerobot.fingerprint(table), ep.index, lerobot_episode=ep)
+
+
+def _role(table: pa.Table, file: Path, role: str, picks: tuple[Pick, ...]) -> np.ndarray:
+    missing = sorted({p.column for p in picks} - set(table.column_names))
+    if missing:
+        raise EpisodeError(file, f"no column {', '.join(missing)} for the {role}; columns found: {', '.join(table.column_names)}")
+    try:
+        values = extract(table, list(picks))
+    except (ColumnError, pa.ArrowInvalid, pa.ArrowNotImplementedError) as exc:
+        raise EpisodeError(file, f"{role}: {exc}") from None
+    check_finite(role, file, values)
+    return values
+
+
+def _poses(loaded: _Loaded, options: TeleopOptions) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(timestamps, positions, roll/pitch/yaw in radians, gripper) of every recorded row."""
+    table, file, cols = loaded.table, loaded.file, options.columns
+    if cols.timestamp is not None:
+        t = _role(table, file, "timestamp", cols.timestamp[1])[:, 0]
+    else:
+        t = np.arange(len(table)) / float(options.fps_in)
+    pos = _role(table, file, "position", cols.position[1])
+    ori = _role(table, file, "orientation", cols.orientation[1])
+    grip = _role(table, file, "gripper", cols.gripper[1])[:, 0]
+    if ori.shape[1] == 4:
+        quat = ori if options.quat_order == "xyzw" else ori[:, [1, 2, 3, 0]]
+        try:
+            rpy = quat_to_rpy(quat)
+        except ValueError as exc:
+            raise EpisodeError(file, f"orientation: {exc}") from None
+    else:
+        rpy = wrap_angle(np.deg2rad(ori) if options.angles == "deg" else ori)
+    return t, pos, rpy, grip
+
+
+def annotate_episode(ref: EpisodeRef, options: TeleopOptions) -> AnnotatedEpisode:
+    layout = options.layout
+    loaded = _load(ref, layout)
+    file = loaded.file
+    if len(loaded.table) < 2:
+        raise EpisodeError(file, f"{len(loaded.table)} recorded rows; an episode needs at least 2")
+    try:
+        instruction = parse_instruction(loaded.task)
+    except InstructionError as exc:
+        raise EpisodeError(file, str(exc)) from None
+    t, pos, rpy, grip = _poses(loaded, options)
+    try:
+        res = resample(t, options.fps_out, options.fps_in, options.max_gap_s)
+    except TimestampError as exc:
+        raise EpisodeError(file, str(exc)) from None
+    rows = res.rows
+    pose = np.concatenate([pos[rows], rpy[rows]], axis=1)
+    try:
+        clos = closure(grip[rows], options.gripper_open_value, options.gripper_closed_value)
+    except ValueError as exc:
+        raise EpisodeError(file, str(exc)) from None
+    steps = filter_no_motion(pose, grip[rows], clos, options.still)
+    num_steps = len(steps.actions)
+    if num_steps < 2:
+        raise EpisodeError(file, f"only {num_steps} step(s) move after resampling to {options.fps_out:g} Hz and dropping "
+                                 f"{steps.filtered} no-motion steps")
+    obs = steps.observations  # into the resampled frames, T + 1
+    src_rows = rows[obs]  # into the recorded rows, T + 1
+    try:
+        kf = find_keyframes(clos[obs], pos[src_rows], options.keyframe_cm, options.gripper)
+    except KeyframeError as exc:
+        raise EpisodeError(file, str(exc)) from None
+    segments = subtask_segments(kf, num_steps, instruction)
+    axis_index, axis_sign = parse_axes(options.axes)
+    base_positions = pos[src_rows][:, axis_index] * axis_sign
+    labels = step_labels(segments, base_positions, options.thresholds)
+    motion, moving = labels.pop("motion")
+
+    kept = src_rows[:num_steps]
+    t_rel = t - t[0]
+    state = np.concatenate([pos[kept], rpy[kept], grip[kept, None]], axis=1)
+    keyframe = np.full(num_steps, None, dtype=object)
+    for label, step in zip(KEYFRAME_LABELS, (kf.near_grasp, kf.grasp, kf.near_release, kf.release)):
+        if step < num_steps and (keyframe[step] is None or label in ("grasp", "release")):
+            keyframe[step] = label
+    source_frame = (loaded.table.column("frame_index").to_numpy()[kept].astype(np.int64)
+                    if layout.kind != PLAIN and "frame_index" in loaded.table.column_names else kept.astype(np.int64))
+    columns: dict[str, Any] = {
+        "observation.state": state.astype(np.float32),
+        "action": steps.actions.astype(np.float32),
+        "timestamp": (np.arange(num_steps) / options.fps_out).astype(np.float32),
+        "frame_index": np.arange(num_steps, dtype=np.int64),
+        "task_prompt": np.full(num_steps, task_prompt(loaded.task), dtype=object),
+        **labels,
+        "motion": np.ma.MaskedArray(motion, mask=np.repeat(~moving[:, None], 3, axis=1)),
+        "gripper_closed": kf.closed[:num_steps],
+        "keyframe": keyframe,
+        "source.frame_index": source_frame,
+        "source.timestamp": t[kept].astype(np.float64),
+    }
+    columns.update(_passthrough_columns(loaded, options, kept, t))
+    if options.camera is not None:
+        columns[BASE_IMAGE] = _camera_frames(loaded, options, layout.camera(options.camera), kept, t, options.image_size)
+
+    obs_time = t_rel[src_rows]
+    episode = {
+        "source_key": ref.key,
+        "source_format": layout.kind,
+        "source_episode_index": loaded.source_index,
+        "task_group": instruction.position,
+        "num_objects": 2,
+        "obj1": instruction.obj1,
+        "position": instruction.position,
+        "obj2": instruction.obj2,
+        "source_fingerprint": loaded.fingerprint,
+        "fps_in": round(res.fps_in, 4),
+        "source_rows": len(loaded.table),
+        "resampled_steps": len(rows) - 1,
+        "no_motion_filtered": steps.filtered,
+        "grasp_attempts": kf.attempts,
+        "near_grasp_step": kf.near_grasp,
+        "grasp_step": kf.grasp,
+        "near_release_step": kf.near_release,
+        "release_step": kf.release,
+        "near_grasp_time_s": round(float(obs_time[kf.near_grasp]), 4),
+        "grasp_time_s": round(float(obs_time[kf.grasp]), 4),
+        "near_release_time_s": round(float(obs_time[kf.near_release]), 4),
+        "release_time_s": round(float(obs_time[kf.release]), 4),
+        "num_subtasks": len(segments),
+    }
+    return AnnotatedEpisode(ref=ref, task=" ".join(loaded.task.split()), columns=columns, segments=segments, episode=episode)
+
+
+def _passthrough_columns(loaded: _Loaded, options: TeleopOptions, kept: np.ndarray, t: np.ndarray) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    take = pa.array(kept)
+    for p in options.passthrough:
+        if p.camera is not None:
+            out[p.name] = _camera_passthrough(loaded, options, p, kept, t)
+            continue
+        if p.source not in loaded.table.column_names:
+            raise EpisodeError(loaded.file, f"no column {p.source} (the other episodes have it); columns found: "
+                                            f"{', '.join(loaded.table.column_names)}")
+        col = loaded.table.column(p.source).take(take).combine_chunks()
+        if not col.type.equals(p.type):
+            try:
+                col = col.cast(p.type)
+            except (pa.ArrowInvalid, pa.ArrowNotImplementedError) as exc:
+                raise EpisodeError(loaded.file, f"column {p.source} is {col.type}, expected {p.type} ({exc})") from None
+        out[p.name] = col
+    return out
+
+
+def _camera_passthrough(loaded: _Loaded, options: TeleopOptions, p: Passthrough, kept: np.ndarray, t: np.ndarray) -> Any:
+    cam = p.camera
+    if cam.kind == "image":
+        col = loaded.table.column(cam.key).take(pa.array(kept)).combine_chunks()
+        return col if col.type.equals(IMAGE_TYPE) else col.cast(IMAGE_TYPE)
+    return _camera_frames(loaded, options, cam, kept, t, None)
+
+
+def _camera_frames(loaded: _Loaded, options: TeleopOptions, cam: Camera, kept: np.ndarray, t: np.ndarray,
+                   size: int | None) -> list[bytes]:
+    """JPEGs of one camera at the kept rows (resized to size x size when size is given)."""
+    if options.layout.kind == PLAIN:
+        ep = loaded.plain_episode
+        if ep.video is None:
+            raise EpisodeError(loaded.file, "no video in the episodes file while other episodes have one; add it, or pass --images none")
+        return video_frames_by_index(ep.video, kept, size)
+    if cam.kind == "image":
+        col = loaded.table.column(cam.key).take(pa.array(kept)).combine_chunks()
+        data = col.field("bytes").to_pylist()
+        if size is None:
+            return data
+        return [image_bytes_to_jpeg(b, size, loaded.file) for b in data]
+    ep = loaded.lerobot_episode
+    if "timestamp" not in loaded.table.column_names:
+        raise EpisodeError(loaded.file, "no timestamp column to find the video frames by")
+    ts = loaded.table.column("timestamp").to_numpy().astype(np.float64)[kept]
+    path, times = lerobot.episode_video_times(ep, cam.key, ts)
+    fps = options.layout.fps or 30.0
+    return video_frames_at(path, times, size, tolerance_s=0.5 / fps + 1e-4)
+
+
+# --------------------------------------------------------------------------- the pipeline's view
+
+
+def extra_fields(options: TeleopOptions) -> tuple[pa.Field, ...]:
+    return tuple(pa.field(p.name, p.type) for p in options.passthrough)
+
+
+def source_spec(options: TeleopOptions) -> "SourceSpec":
+    """How the pipeline runs this source with these options."""
+    from annotate.pipeline import SourceSpec
+
+    layout = options.layout
+    names: dict[str, list[str]] = {"observation.state": STATE_NAMES, "action": ACTION_NAMES, "motion": ["dx", "dy", "dz"]}
+    for p in options.passthrough:
+        if p.camera is None and layout.names.get(p.source):
+            names[p.name] = list(layout.names[p.source])
+    image_shapes = {p.name: p.camera.shape for p in options.passthrough if p.camera is not None}
+    with_images = options.camera is not None
+    return SourceSpec(
+        name=NAME, fps=options.fps_out, robot_type=layout.robot_type,
+        dims={"state_dim": len(STATE_NAMES), "action_dim": len(ACTION_NAMES)},
+        feature_names=names, episode_fields=EPISODE_FIELDS, annotate=annotate_episode, options=options,
+        options_dict=options.as_dict(), with_images=with_images,
+        image_size=options.image_size if with_images else None, extra_fields=extra_fields(options),
+        image_shapes=image_shapes,
+    )
