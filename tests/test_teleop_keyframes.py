@@ -79,7 +79,7 @@ def test_a_failed_grasp_that_opens_again_uses_the_grasp_that_leads_to_the_releas
         ([(0.0, 30), (0.7, 70)], "no release: the gripper closes at step"),
         ([(0.9, 30), (0.0, 70)], "release before grasp"),
         ([(0.9, 30), (0.0, 30), (0.8, 40)], "release before grasp"),
-        ([(0.9, 100)], "closed for the whole episode"),
+        ([(0.9, 100)], "reads closed for the whole episode"),
     ],
 )
 def test_unusable_gripper_signals_are_rejected_with_the_reason(levels: list[tuple[float, int]], reason: str) -> None:

@@ -128,7 +128,10 @@ def find_keyframes(c: np.ndarray, positions: np.ndarray, keyframe_cm: float,
             step = int(bounds[intervals[0][0]])
             raise KeyframeError(f"no release: the gripper closes at step {step} and never opens again")
         if run_closed[0]:
-            raise KeyframeError("no grasp: the gripper is closed for the whole episode")
+            raise KeyframeError(
+                f"no grasp: the gripper reads closed for the whole episode (closure at least {c.min():.2f}, never down "
+                f"to --open-at {thresholds.open_at:g}); check --gripper-open-value / --gripper-closed-value"
+            )
         raise KeyframeError(
             f"no grasp: the gripper never closes (closure peaks at {c.max():.2f}, below --close-at "
             f"{thresholds.close_at:g}; 0 = --gripper-open-value, 1 = --gripper-closed-value)"

@@ -219,8 +219,12 @@ def synthesize(seed: int, task: tuple[str, str, str] | None = None, failed_attem
 
     task_text = f"place the {obj1} {position} the {obj2}"
     if defect == "release_before_grasp":
-        # The gripper logged with the opposite convention: it reads closed at rest.
-        grip = np.clip(1.0 - grip, 0.0, 1.02)
+        # The recording starts late, with the object already in the gripper: it is carried and
+        # released, never grasped.
+        cut = int(round((tl.events["grasp"] + 1.0) * fps))
+        t, pos, rpy, grip, clean_grip = t[cut:] - t[cut], pos[cut:], rpy[cut:], grip[cut:], clean_grip[cut:]
+        command = command[cut:]
+        frames = frames[cut:] if frames is not None else None
     elif defect == "nan":
         pos[n // 2, 1] = np.nan
     elif defect == "non_monotonic":
