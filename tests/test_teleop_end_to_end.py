@@ -100,7 +100,7 @@ def test_no_motion_steps_are_filtered_and_counted(samples_out: Path) -> None:
             assert np.allclose(state[:-1, :3] + action[:-1, :3], state[1:, :3], atol=1e-5)
             assert np.all(np.abs(action[:, 3:6]) < 0.5)  # roll at +-pi wraps into small dphi
             ts = table.column("source.timestamp").to_numpy()
-            assert np.all(np.diff(ts) >= 0.1 - 1e-2)  # 10 Hz ticks, fewer where steps were dropped
+            assert np.all(np.diff(ts) >= 0.1 - 1 / 60 - 1e-6)  # 10 Hz ticks (nearest 60 Hz row), wider where steps were dropped
 
 
 def test_lerobot_columns_pass_through_at_the_kept_rows(samples_out: Path) -> None:
@@ -137,6 +137,13 @@ def test_base_camera_frames_come_from_the_kept_source_frames(samples_out: Path) 
 def test_rerun_of_a_complete_dataset_does_nothing(samples_out: Path) -> None:
     code, output = _run("--input", str(SAMPLES / "plain"), "--out", str(samples_out / "plain"), "--workers", "1", "--image-size", "32")
     assert code == 0 and "already complete" in output
+    # Another input with the same episode keys must not pass for the dataset already there.
+    code, output = _run("--input", str(SAMPLES / "lerobot_v3"), "--out", str(samples_out / "lerobot_v3_other"), "--workers", "1",
+                        "--images", "none")
+    assert code == 0, output
+    code, output = _run("--input", str(SAMPLES / "lerobot_v3"), "--out", str(samples_out / "lerobot_v3_other"), "--workers", "1",
+                        "--images", "none", "--keyframe-cm", "4")
+    assert code == 2 and "other options" in " ".join(output.split())
 
 
 def test_lerobot_v21_with_png_cameras(tmp_path: Path) -> None:

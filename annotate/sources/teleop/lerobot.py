@@ -181,12 +181,17 @@ def episode_key(index: int) -> str:
     return f"episode_{index:06d}"
 
 
+@lru_cache(maxsize=8)
+def _by_index(eps: tuple[LeRobotEpisode, ...]) -> dict[int, LeRobotEpisode]:
+    return {ep.index: ep for ep in eps}
+
+
 def episode_by_key(layout: InputLayout, key: str) -> LeRobotEpisode:
     index = int(key.rsplit("_", 1)[1])
-    for ep in episodes(layout):
-        if ep.index == index:
-            return ep
-    raise EpisodeError(layout.root, f"episode {index} is no longer in the episode metadata")
+    found = _by_index(episodes(layout)).get(index)
+    if found is None:
+        raise EpisodeError(layout.root, f"episode {index} is no longer in the episode metadata")
+    return found
 
 
 def signature(ep: LeRobotEpisode) -> str:
@@ -210,7 +215,7 @@ def read_episode_table(layout: InputLayout, ep: LeRobotEpisode) -> pa.Table:
         if layout.kind == LEROBOT_V21:
             table = pf.read()
         else:
-            table = _read_rows(pf, ep.row_offset, ep.length)
+            table = _read_rows(pf, ep.data_file, ep.row_offset, ep.length)
     except EpisodeError:
         raise
     except Exception as exc:
@@ -225,8 +230,13 @@ def read_episode_table(layout: InputLayout, ep: LeRobotEpisode) -> pa.Table:
     return table
 
 
-def _read_rows(pf: pq.ParquetFile, offset: int, length: int) -> pa.Table:
-    """Rows [offset, offset + length) of a Parquet file, reading only the row groups they span."""
+def _read_rows(pf: pq.ParquetFile, path: Path, offset: int, length: int) -> pa.Table:
+    """Rows [offset, offset + length) of a Parquet file, reading only the row groups they span.
+
+    lerobot does not align row groups with episodes; when the groups an episode spans hold many
+    more rows than it has (a file written as one big row group), the whole file is read once and
+    kept for the next episodes of the same file, instead of being read again for each.
+    """
     groups, start = [], 0
     first_start = None
     for g in range(pf.metadata.num_row_groups):
@@ -237,8 +247,16 @@ def _read_rows(pf: pq.ParquetFile, offset: int, length: int) -> pa.Table:
         start += n
     if not groups:
         return pf.schema_arrow.empty_table()
-    table = pf.read_row_groups(groups)
-    return table.slice(offset - first_start, length)
+    spanned = sum(pf.metadata.row_group(g).num_rows for g in groups)
+    if spanned > 4 * length:
+        st = path.stat()
+        return _whole_file(str(path), st.st_mtime_ns, st.st_size).slice(offset, length)
+    return pf.read_row_groups(groups).slice(offset - first_start, length)
+
+
+@lru_cache(maxsize=1)
+def _whole_file(path: str, mtime_ns: int, size: int) -> pa.Table:
+    return pq.read_table(path, memory_map=True)
 
 
 def episode_video_times(ep: LeRobotEpisode, key: str, timestamps: np.ndarray) -> tuple[Path, np.ndarray]:

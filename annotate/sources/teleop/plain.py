@@ -160,7 +160,11 @@ def open_layout(root: Path, episodes: list[PlainEpisode]) -> tuple[InputLayout, 
     if with_video:
         from annotate.video import decode_frames
 
-        first = next(decode_frames(with_video[0].video), None) if with_video[0].video.exists() else None
+        first = None
+        if with_video[0].video.exists():
+            frames = decode_frames(with_video[0].video)
+            first = next(frames, None)
+            frames.close()
         if first is not None:
             cameras = (Camera("video", "video", (int(first.shape[0]), int(first.shape[1]), 3)),)
     return InputLayout(kind=PLAIN, root=root, schema=schema, names={}, cameras=cameras, common=common), rejects

@@ -116,7 +116,7 @@ class TeleopOptions:
 
     def as_dict(self) -> dict[str, Any]:
         return {
-            "input_format": self.layout.kind, "columns": self.columns.as_dict(), "fps_out": self.fps_out,
+            "input": str(self.layout.root), "input_format": self.layout.kind, "columns": self.columns.as_dict(), "fps_out": self.fps_out,
             "fps_in": self.fps_in, "keyframe_cm": self.keyframe_cm, "angles": self.angles, "quat_order": self.quat_order,
             "gripper_open_value": self.gripper_open_value, "gripper_closed_value": self.gripper_closed_value,
             "close_at": self.gripper.close_at, "open_at": self.gripper.open_at, "max_attempts": self.gripper.max_attempts,
@@ -187,7 +187,11 @@ def make_options(layout: InputLayout, specs: dict[str, str | None], **kwargs: An
         for f in layout.schema:
             if f.name in LEROBOT_INDEX_COLUMNS or f.name in camera_keys:
                 continue
-            passthrough.append(Passthrough(f.name, _out_name(f.name, taken), f.type))
+            ftype = f.type
+            if (pa.types.is_list(ftype) or pa.types.is_large_list(ftype)) and f.name in layout.vector_sizes:
+                # Older LeRobot files store fixed-shape vectors as variable lists; info.json has the shape.
+                ftype = pa.list_(ftype.value_type, layout.vector_sizes[f.name])
+            passthrough.append(Passthrough(f.name, _out_name(f.name, taken), ftype))
     if camera is not None:
         for cam in layout.cameras:
             if cam.key != camera:
@@ -210,9 +214,11 @@ def open_input(root: Path) -> tuple[InputLayout, list[EpisodeRef], list[dict[str
         raise LayoutError(f"--input {root} is not a folder")
     kind = detect_kind(root)
     if kind is None:
+        inside = sorted(d.name for d in root.iterdir() if d.is_dir() and _is_dataset(d))
+        hint = f"; it holds {', '.join(d + '/' for d in inside)}: pass one of them as --input" if inside else ""
         raise LayoutError(
             f"--input {root} is neither a LeRobot dataset (meta/info.json) nor a folder of plain recordings "
-            f"with an episodes file ({', '.join(plain.EPISODES_FILES)})"
+            f"with an episodes file ({', '.join(plain.EPISODES_FILES)}){hint}"
         )
     if kind == PLAIN:
         eps, rejects = plain.read_episodes_file(root)
@@ -225,6 +231,13 @@ def open_input(root: Path) -> tuple[InputLayout, list[EpisodeRef], list[dict[str
     refs = [EpisodeRef(NAME, lerobot.episode_key(ep.index), ep.data_file, "teleop", 2, lerobot.signature(ep))
             for ep in lerobot.episodes(layout)]
     return layout, refs, []
+
+
+def _is_dataset(folder: Path) -> bool:
+    try:
+        return detect_kind(folder) is not None
+    except LayoutError:
+        return True
 
 
 @lru_cache(maxsize=4)
