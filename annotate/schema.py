@@ -134,12 +134,16 @@ def lerobot_feature(field: pa.Field, names: list[str] | None = None, image_shape
         assert image_shape is not None
         return {"dtype": "image", "shape": list(image_shape), "names": ["height", "width", "channels"]}
     if pa.types.is_fixed_size_list(t):
-        return {"dtype": str(t.value_type), "shape": [t.list_size], "names": names}
+        return {"dtype": _numpy_name(t.value_type), "shape": [t.list_size], "names": names}
     if pa.types.is_list(t) or pa.types.is_struct(t):
         return {"dtype": "struct" if pa.types.is_struct(t) else "list", "shape": [1], "names": None,
                 "arrow_type": str(t)}
-    dtype = {"bool": "bool", "string": "string"}.get(str(t), str(t))
-    return {"dtype": dtype, "shape": [1], "names": None}
+    return {"dtype": _numpy_name(t), "shape": [1], "names": None}
+
+
+def _numpy_name(t: pa.DataType) -> str:
+    """LeRobot and HF datasets name dtypes the numpy way ('float32'), Arrow says 'float'."""
+    return {"float": "float32", "double": "float64", "halffloat": "float16"}.get(str(t), str(t))
 
 
 def hf_feature(t: pa.DataType) -> dict[str, Any]:
@@ -153,5 +157,4 @@ def hf_feature(t: pa.DataType) -> dict[str, Any]:
         return {"_type": "List", "feature": hf_feature(t.value_type)}
     if pa.types.is_struct(t):
         return {f.name: hf_feature(f.type) for f in t}
-    dtype = {"float": "float32", "double": "float64", "halffloat": "float16"}.get(str(t), str(t))
-    return {"_type": "Value", "dtype": dtype}
+    return {"_type": "Value", "dtype": _numpy_name(t)}
