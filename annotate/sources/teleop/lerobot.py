@@ -1,9 +1,9 @@
 """LeRobot datasets, v3.0 and v2.1, read with pyarrow alone (no dependency on lerobot).
 
-v3.0: meta/info.json, meta/episodes/chunk-XXX/file-XXX.parquet (one row per episode: tasks,
+v3.0: meta/info.json, meta/episodes/chunk-NNN/file-NNN.parquet (one row per episode: tasks,
 length, data/chunk_index, data/file_index, dataset_from_index, dataset_to_index and, per video
-key, videos/<key>/chunk_index, file_index, from_timestamp), data/chunk-XXX/file-XXX.parquet
-(many episodes per file, in order) and videos/<key>/chunk-XXX/file-XXX.mp4 (episodes back to
+key, videos/<key>/chunk_index, file_index, from_timestamp), data/chunk-NNN/file-NNN.parquet
+(many episodes per file, in order) and videos/<key>/chunk-NNN/file-NNN.mp4 (episodes back to
 back). v2.1: meta/episodes.jsonl ({episode_index, tasks, length}), one Parquet file per episode
 at info.json's data_path and one mp4 per episode and camera at its video_path. Paths always come
 from info.json's templates, as lerobot resolves them.
@@ -122,7 +122,7 @@ def _read_episodes(root: Path, kind: str) -> list[LeRobotEpisode]:
 def _episodes_v30(root: Path, info: dict[str, Any], video_keys: list[str]) -> list[LeRobotEpisode]:
     paths = sorted((root / "meta" / "episodes").glob("chunk-*/file-*.parquet"))
     if not paths:
-        raise LayoutError(f"{root / 'meta/episodes'}: no episode metadata files (chunk-XXX/file-XXX.parquet)")
+        raise LayoutError(f"{root / 'meta/episodes'}: no episode metadata files (chunk-NNN/file-NNN.parquet)")
     wanted = ["episode_index", "tasks", "length", "data/chunk_index", "data/file_index", "dataset_from_index"]
     for key in video_keys:
         wanted += [f"videos/{key}/chunk_index", f"videos/{key}/file_index", f"videos/{key}/from_timestamp"]
