@@ -63,13 +63,14 @@ def _clean(text: str) -> str:
 
 
 def _bracket_spans(text: str) -> list[tuple[int, int, int]]:
-    """(start, end, depth) of every balanced [...] / {...} span, string-aware inside brackets.
+    """(start, end, height) of every balanced [...] / {...} span, string-aware inside brackets;
+    `height` is how deeply brackets nest inside the span (1 for `[1, 2]`).
 
     Outside brackets quotes are prose ("the robot's arm") and ignored; inside, a quote opens a
     string that a newline ends (Python and JSON strings cannot span lines), which resets the scan.
     """
     spans: list[tuple[int, int, int]] = []
-    stack: list[tuple[str, int]] = []
+    stack: list[list[Any]] = []  # [opening char, start, height of the tallest child so far]
     quote: str | None = None
     escaped = False
     closing = {"]": "[", "}": "{"}
@@ -85,11 +86,14 @@ def _bracket_spans(text: str) -> list[tuple[int, int, int]]:
                 quote, stack = None, []
             continue
         if ch in "[{":
-            stack.append((ch, i))
+            stack.append([ch, i, 0])
         elif ch in "]}":
             if stack and stack[-1][0] == closing[ch]:
-                _, start = stack.pop()
-                spans.append((start, i + 1, len(stack)))
+                _, start, child = stack.pop()
+                height = child + 1
+                spans.append((start, i + 1, height))
+                if stack:
+                    stack[-1][2] = max(stack[-1][2], height)
             else:
                 stack = []
         elif ch in "'\"" and stack:
@@ -120,12 +124,10 @@ def literal_candidates(text: str) -> list[Candidate]:
     found: list[Candidate] = []
     covered_until = -1
     tried = 0
-    for start, end, _depth in spans:
-        if start < covered_until or end - start > MAX_CANDIDATE_CHARS:
+    for start, end, height in spans:
+        if start < covered_until or end - start > MAX_CANDIDATE_CHARS or height > MAX_NESTING:
             continue
         src = text[start:end]
-        if _nesting(src) > MAX_NESTING:
-            continue
         tried += 1
         if tried > MAX_CANDIDATES:
             break
@@ -134,17 +136,6 @@ def literal_candidates(text: str) -> list[Candidate]:
             found.append(Candidate(start, end, value))
             covered_until = end
     return found
-
-
-def _nesting(src: str) -> int:
-    depth = best = 0
-    for ch in src:
-        if ch in "[{":
-            depth += 1
-            best = max(best, depth)
-        elif ch in "]}":
-            depth -= 1
-    return best
 
 
 def normalize(name: str) -> str:
@@ -203,13 +194,14 @@ def _prose_explanations(prose: str, steps: list[str]) -> list[str]:
     start with a step's name ("**Locate the bowl**: the robot must ..."), in any order."""
     items: list[str] = []
     names = [normalize(s) for s in steps]
+    heads = [re.compile(re.escape(n) + r"\s*(?:[:\-\u2013\u2014]|$)") for n in names]
     for raw in prose.splitlines():
         line = raw.strip()
         if not line:
             continue
         m = _BULLET.match(line)
-        bare = normalize(re.sub(r"[*_`]", "", line))
-        starts_with_step = any(bare.startswith(n) for n in names if n)
+        bare = re.sub(r"[*_`]", "", line).translate(_CURLY).strip().strip("'\"").lower()
+        starts_with_step = any(h.match(bare) for h in heads if h.pattern)
         if m or starts_with_step:
             items.append(m.group(1) if m else line)
         elif items:
@@ -218,11 +210,13 @@ def _prose_explanations(prose: str, steps: list[str]) -> list[str]:
     unnamed: list[str] = []
     for item in items:
         text = re.sub(r"[*_`]", "", item).strip()
-        low = normalize(text)
-        hit = next((i for i, n in enumerate(names) if n and low.startswith(n) and i not in explained), None)
+        low = re.sub(r"\s+", " ", text.translate(_CURLY)).strip().strip("'\"").lower()
+        hit = next((i for i, h in enumerate(heads) if names[i] and i not in explained and h.match(low)), None)
         if hit is not None:
-            rest = text.translate(_CURLY).strip().strip("'\"")[len(steps[hit]):]
-            rest = re.sub(r"^[\s'\"]*[:\-\u2013\u2014.]*\s*", "", rest).strip()
+            rest = low[len(names[hit]):]
+            offset = len(low) - len(rest)
+            original = re.sub(r"\s+", " ", text.translate(_CURLY)).strip().strip("'\"")
+            rest = re.sub(r"^[\s'\"]*[:\-\u2013\u2014]*\s*", "", original[offset:]).strip()
             explained[hit] = rest
         else:
             unnamed.append(text)
