@@ -135,27 +135,33 @@ class LLMPlanner:
             self._advance(i, dialogues, None, pending, results)
         while pending:
             batch, pending = pending, {}
-            misses: list[tuple[int, ChatRequest, str]] = []
+            # Identical requests (the plan prompt of every demo of one task) are asked once.
+            misses: dict[str, tuple[ChatRequest, list[int]]] = {}
             for i in sorted(batch):
                 request = batch[i]
                 key = request_key(self.client.model, request)
+                if key in misses:
+                    misses[key][1].append(i)
+                    continue
                 hit = self.cache.get(key) if self.cache is not None else None
                 if hit is not None:
                     self.stats.cache_hits += 1
                     self._advance(i, dialogues, ChatResult(hit.text, backend=hit.backend, cached=True), pending, results)
                 else:
-                    misses.append((i, request, key))
+                    misses[key] = (request, [i])
             if not misses:
                 continue
-            for j, result in self.client.complete([m[1] for m in misses]):
-                i, request, key = misses[j]
+            keys = list(misses)
+            for j, result in self.client.complete([misses[k][0] for k in keys]):
+                key = keys[j]
+                request, waiting = misses[key]
                 self.stats.model_calls += 1
-                if result.ok and self.cache is not None:
-                    assert result.text is not None
+                if result.text is not None and self.cache is not None:
                     self.cache.put(key, self.client.model, request, result.text, result.backend or self.client.backend)
-                elif not result.ok:
+                elif result.text is None:
                     self.stats.failed_calls += 1
-                self._advance(i, dialogues, result, pending, results)
+                for i in waiting:
+                    self._advance(i, dialogues, result, pending, results)
         self.stats.episodes += len(inputs)
         return [r if r is not None else RuntimeError("planner dialogue ended without a plan") for r in results]
 
