@@ -4,9 +4,12 @@ The key is a SHA-256 of everything that decides the answer under greedy decoding
 the conversation, the answer schema and the sampling parameters (not the backend: the same model
 served by vLLM or by an HTTP server answers the same prompt, and a cache filled on a GPU box should
 serve a CPU rerun). Each entry is one JSON file under <root>/<key[:2]>/<key>.json, written to a
-unique temporary name, fsynced and renamed into place: a reader sees a whole entry or none, two
-workers writing the same key store the same answer (the last rename wins), and a killed run leaves at most a stray
-temporary file, which is ignored. A damaged entry (disk trouble) reads as a miss and is rewritten.
+unique temporary name and renamed into place: a reader sees a whole entry or none, two workers
+writing the same key store the same answer (the last rename wins), and a killed process leaves at
+most a stray temporary file, which is ignored. Entries are not fsynced (that cost ~6 ms per answer,
+more than the rest of the planner): after a killed process the kernel still writes them out, and
+after a power loss a truncated entry fails to parse or to match its key, reads as a miss, and is
+asked again.
 """
 
 from __future__ import annotations
@@ -76,8 +79,6 @@ class ResponseCache:
         try:
             with open(tmp, "w", encoding="utf-8") as f:
                 json.dump(entry, f, ensure_ascii=False)
-                f.flush()
-                os.fsync(f.fileno())
             os.replace(tmp, path)
         finally:
             tmp.unlink(missing_ok=True)

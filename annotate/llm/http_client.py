@@ -118,6 +118,10 @@ class OpenAIHTTPClient:
         if conn is None:
             cls = http.client.HTTPSConnection if self._https else http.client.HTTPConnection
             conn = cls(self._host, self._port, timeout=self.timeout)
+            conn.connect()
+            # http.client writes headers and body separately: without this, Nagle's algorithm and
+            # the server's delayed ACK add ~40 ms to every request on a keep-alive connection.
+            conn.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             self._local.conn = conn
         return conn
 

@@ -59,7 +59,11 @@ def result_from_output(output: Any) -> ChatResult:
 
 def vllm_usable() -> tuple[bool, str]:
     """Whether this machine can run vLLM: the package is installed and torch sees a CUDA GPU."""
-    if importlib.util.find_spec("vllm") is None:
+    try:
+        installed = importlib.util.find_spec("vllm") is not None
+    except (ImportError, ValueError):  # a broken or deliberately hidden install
+        installed = False
+    if not installed:
         return False, "vllm is not installed (pip install 'hyt-annotate[vllm]')"
     try:
         import torch
