@@ -6,6 +6,10 @@ from pathlib import Path
 
 import pytest
 
+import typer
+from typer.testing import CliRunner
+
+from annotate.llm import cli_options as o
 from annotate.llm import PROVENANCE_FIELDS, LLMSetupError, default_cache_dir, episode_provenance, resolve_model
 from llm_episodes import bowl_on_plate, events_fallback
 
@@ -33,3 +37,37 @@ def test_grounded_plans_get_the_same_provenance_columns() -> None:
     assert tuple(prov) == PROVENANCE_FIELDS
     assert prov["plan_source"] == "grounded" and prov["llm_model"] == "" and prov["llm_plan_attempts"] == 0
     assert all(isinstance(v, (str, int)) for v in prov.values())  # flat values: one Parquet column each
+
+
+def test_provenance_rows_make_typed_meta_episodes_columns() -> None:
+    import pyarrow as pa
+
+    from annotate.sources.libero.planner import Plan
+
+    llm = Plan(["pick up the bowl"], [0], ["grasp it"], "llm",
+               {"llm_model": "google/gemma-2-9b-it", "llm_backend": "vllm", "llm_prompt_hash": "0123456789abcdef",
+                "llm_plan_attempts": 1, "llm_subtask_attempts": 2, "llm_step_table": "ranges", "llm_fallback_reason": ""})
+    grounded = events_fallback(bowl_on_plate())
+    rows = [{f"hyt/{k}": v for k, v in episode_provenance(p).items()} for p in (llm, grounded)]
+    table = pa.Table.from_pylist(rows)  # what annotate.dataset writes to meta/episodes
+    assert table.schema.field("hyt/llm_plan_attempts").type == pa.int64()
+    assert table.schema.field("hyt/llm_fallback_reason").type == pa.string()
+    assert table.column("hyt/plan_source").to_pylist() == ["llm", "grounded"]
+
+
+def test_cli_options_plug_into_a_typer_command(tmp_path: Path) -> None:
+    app = typer.Typer()
+    seen = {}
+
+    @app.command()
+    def libero(llm: o.LLM = None, llm_url: o.LLMUrl = None, llm_backend: o.LLMBackend = "auto",
+               llm_concurrency: o.LLMConcurrency = 8, llm_cache: o.LLMCache = None, llm_timeout: o.LLMTimeout = 120.0,
+               llm_retries: o.LLMRetries = 4, llm_max_attempts: o.LLMMaxAttempts = 3,
+               llm_context_tokens: o.LLMContextTokens = None) -> None:
+        seen.update(locals())
+
+    result = CliRunner().invoke(app, ["--llm", "gemma-2-9b", "--llm-url", "http://127.0.0.1:8000/v1",
+                                      "--llm-concurrency", "32", "--llm-cache", str(tmp_path)])
+    assert result.exit_code == 0, result.output
+    assert seen["llm"] == "gemma-2-9b" and seen["llm_concurrency"] == 32 and seen["llm_cache"] == tmp_path
+    assert CliRunner().invoke(app, ["--llm-concurrency", "0"]).exit_code == 2
