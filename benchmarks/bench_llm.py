@@ -89,6 +89,8 @@ def main() -> None:
                 again = planner(srv.url, cache, 32)
                 again_plans = again.plan_many(eps)
                 rerun = srv.chat_calls - before
+                p.close()
+                again.close()
                 assert again_plans == plans
                 rows.append([label, str(len(eps)), f"{llm}/{len(eps)}", str(first), f"{first / len(eps):.2f}",
                              str(rerun), str(again.stats.cache_hits)])
@@ -105,6 +107,7 @@ def main() -> None:
                 start = time.perf_counter()
                 p.plan_many(eps)
                 wall = time.perf_counter() - start
+                p.close()
                 calls = p.stats.model_calls
                 results[concurrency] = calls / wall
                 rows.append([str(concurrency), str(n), str(calls), f"{wall:.2f}", f"{calls / wall:.2f}",
@@ -133,6 +136,8 @@ def main() -> None:
             for inp in eps:
                 cached.plan(inp)
             from_cache = (time.perf_counter() - start) / cached.stats.cache_hits
+            for c in (client, p, cached):
+                c.close()
         rows.append(["bare HTTP client (no prompts, no parsing)", f"{bare * 1e3:.2f}", "1.00x"])
         rows.append(["planner: render + HTTP + parse + validate + cache write", f"{planned * 1e3:.2f}", f"{planned / bare:.2f}x"])
         rows.append(["planner, answer from the cache (rerun)", f"{from_cache * 1e3:.2f}", f"{from_cache / bare:.2f}x"])

@@ -112,8 +112,8 @@ def test_a_killed_run_resumes_without_repeating_finished_calls(tmp_path: Path) -
         while srv.chat_calls < 10 and time.monotonic() < deadline and child.poll() is None:
             time.sleep(0.01)
         os.kill(child.pid, signal.SIGKILL)  # no cleanup, no flush: a crash
-        child.wait(10)
-        assert child.returncode == -signal.SIGKILL, child.stderr.read().decode()  # type: ignore[union-attr]
+        _, stderr = child.communicate(timeout=10)
+        assert child.returncode == -signal.SIGKILL, stderr.decode()
         first_run = srv.chat_calls
 
         cache = ResponseCache(cache_dir)
@@ -121,8 +121,8 @@ def test_a_killed_run_resumes_without_repeating_finished_calls(tmp_path: Path) -
         cached_conversations = {_conversation(json.loads(p.read_text())["messages"]) for p in cache_dir.glob("??/*.json")}
         assert 0 < cached < 2 * len(inputs) and cached <= first_run
 
-        p = LLMPlanner(OpenAIHTTPClient(srv.url, "google/gemma-2-9b-it", concurrency=4), cache, events_fallback)
-        plans = p.plan_many(inputs)
+        with LLMPlanner(OpenAIHTTPClient(srv.url, "google/gemma-2-9b-it", concurrency=4), cache, events_fallback) as p:
+            plans = p.plan_many(inputs)
         rerun = [_conversation(b["messages"]) for b in srv.requests[first_run:]]
 
     assert all(not isinstance(x, Exception) and x.source == "llm" for x in plans)

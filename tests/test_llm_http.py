@@ -40,9 +40,24 @@ PLAN = {"steps": ["pick up the bowl", "place the bowl on the plate"],
 GOOD_STARTS = {"pick up the bowl": 0, "place the bowl on the plate": 45}
 
 
+_open_clients: list[Any] = []
+
+
+@pytest.fixture(autouse=True)
+def close_clients() -> Any:
+    yield
+    while _open_clients:
+        _open_clients.pop().close()
+
+
+def opened(client: Any) -> Any:
+    _open_clients.append(client)
+    return client
+
+
 def planner(url: str, cache: Path | None, *, max_attempts: int = 3, timeout: float = 5.0, retries: int = 2,
             concurrency: int = 8, fallback: Any = events_fallback) -> LLMPlanner:
-    client = OpenAIHTTPClient(url, MODEL, concurrency=concurrency, timeout=timeout, retries=retries, backoff=0.01)
+    client = opened(OpenAIHTTPClient(url, MODEL, concurrency=concurrency, timeout=timeout, retries=retries, backoff=0.01))
     return LLMPlanner(client, ResponseCache(cache) if cache else None, fallback, max_attempts=max_attempts)
 
 
@@ -253,7 +268,8 @@ def test_planner_from_options_builds_a_working_planner(tmp_path: Path) -> None:
     with StubServer(EchoModel()) as srv:
         p = planner_from_options("gemma-2-9b", fallback=events_fallback, llm_url=srv.url, llm_concurrency=4,
                                  llm_cache=tmp_path / "c", llm_timeout=5, llm_retries=1, llm_max_attempts=2)
-        plan = p.plan(open_drawer())
+        with p:
+            plan = p.plan(open_drawer())
         blocker = tmp_path / "file"
         blocker.write_text("")
         with pytest.raises(LLMSetupError, match="cannot be created"):
@@ -273,6 +289,6 @@ def test_base_url_forms() -> None:
 
 def test_a_200_without_a_message_is_a_failed_call() -> None:
     with StubServer(lambda body, srv: Reply(body=b'{"choices": []}')) as srv:
-        client = OpenAIHTTPClient(srv.url, MODEL, retries=0)
+        client = opened(OpenAIHTTPClient(srv.url, MODEL, retries=0))
         [(i, result)] = list(client.complete([ChatRequest((Message("user", "hi"),))]))
     assert i == 0 and not result.ok and "without a chat message" in (result.error or "")

@@ -40,6 +40,21 @@ class HTTPStats:
     failures: int = 0  # calls that gave up
 
 
+class _NoDelayHTTPConnection(http.client.HTTPConnection):
+    """http.client writes headers and body separately: without TCP_NODELAY, Nagle's algorithm and
+    the server's delayed ACK add ~40 ms to every request on a keep-alive connection."""
+
+    def connect(self) -> None:
+        super().connect()
+        self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+
+
+class _NoDelayHTTPSConnection(http.client.HTTPSConnection):
+    def connect(self) -> None:
+        super().connect()
+        self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+
+
 class OpenAIHTTPClient:
     backend = "openai-http"
 
@@ -85,11 +100,12 @@ class OpenAIHTTPClient:
         self._local = threading.local()
         self._pool: ThreadPoolExecutor | None = None
         self._lock = threading.Lock()
+        self._connections: list[http.client.HTTPConnection] = []  # every thread's, so close() reaches them
 
     # Pickling keeps the configuration; threads, sockets and locks are rebuilt in the new process.
     def __getstate__(self) -> dict[str, Any]:
         state = self.__dict__.copy()
-        for name in ("_local", "_pool", "_lock"):
+        for name in ("_local", "_pool", "_lock", "_connections"):
             state.pop(name, None)
         state["stats"] = HTTPStats()
         return state
@@ -107,22 +123,26 @@ class OpenAIHTTPClient:
         return -(-len(text) // 3)
 
     def close(self) -> None:
+        """Stop the pool threads and close their connections (the client can be used again)."""
         if self._pool is not None:
             self._pool.shutdown(wait=True)
             self._pool = None
+        with self._lock:
+            connections, self._connections = self._connections, []
+        for conn in connections:
+            conn.close()
+        self._local = threading.local()
 
     # ------------------------------------------------------------------ transport
 
     def _connection(self) -> http.client.HTTPConnection:
         conn = getattr(self._local, "conn", None)
         if conn is None:
-            cls = http.client.HTTPSConnection if self._https else http.client.HTTPConnection
+            cls = _NoDelayHTTPSConnection if self._https else _NoDelayHTTPConnection
             conn = cls(self._host, self._port, timeout=self.timeout)
-            conn.connect()
-            # http.client writes headers and body separately: without this, Nagle's algorithm and
-            # the server's delayed ACK add ~40 ms to every request on a keep-alive connection.
-            conn.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             self._local.conn = conn
+            with self._lock:
+                self._connections.append(conn)
         return conn
 
     def _drop_connection(self) -> None:
@@ -130,6 +150,9 @@ class OpenAIHTTPClient:
         if conn is not None:
             conn.close()
             self._local.conn = None
+            with self._lock:
+                if conn in self._connections:
+                    self._connections.remove(conn)
 
     def _headers(self) -> dict[str, str]:
         headers = {"Content-Type": "application/json", "Accept": "application/json"}

@@ -110,6 +110,16 @@ class LLMPlanner:
         state["stats"] = PlannerStats()
         return state
 
+    def close(self) -> None:
+        """Release the client's connections / threads / weights; the planner stays usable."""
+        self.client.close()
+
+    def __enter__(self) -> LLMPlanner:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
     @property
     def subtasks_budget(self) -> int:
         """Tokens the step-to-subtask prompt may use: the window less every answer and re-ask the
