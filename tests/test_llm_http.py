@@ -188,11 +188,17 @@ def test_a_server_without_response_format_gets_plain_requests(tmp_path: Path) ->
             return Reply(status=400, body=b'{"error": "response_format json_schema is not supported"}')
         return EchoModel()(body, server)
 
+    inputs = [bowl_on_plate(), open_drawer()]
     with StubServer(strict) as srv:
         p = planner(srv.url, tmp_path)
-        plan = p.plan(bowl_on_plate())
-    assert plan.source == "llm" and p.client.use_schema is False  # type: ignore[attr-defined]
-    assert len(srv.requests) == 3 and "response_format" not in srv.requests[-1]
+        plans = p.plan_many(inputs)
+        first_run = len(srv.requests)
+        answered = [b for b in srv.requests if "response_format" not in b]
+        assert len(answered) == 4 and first_run - len(answered) in (1, 2)  # 1 or 2 were in flight at the 400
+        again = planner(srv.url, tmp_path)  # a rerun renders the same prompts: all from the cache
+        assert again.plan_many(inputs) == plans and len(srv.requests) == first_run
+    assert all(x.source == "llm" for x in plans)  # type: ignore[union-attr]
+    assert p.client.use_schema is False and again.client.use_schema is True  # type: ignore[attr-defined]
 
 
 def test_concurrency_is_bounded_and_answers_keep_their_episode(tmp_path: Path) -> None:

@@ -91,7 +91,8 @@ class OpenAIHTTPClient:
         self.backoff = backoff
         self.max_backoff = max_backoff
         self.api_key = api_key if api_key is not None else os.environ.get("OPENAI_API_KEY")
-        self.use_schema = use_schema
+        self.schema_requested = use_schema  # fixed: decides the prompts' wording, hence the cache keys
+        self.use_schema = use_schema  # cleared when the server rejects response_format
         self.context_tokens = context_tokens
         self.stats = HTTPStats()
         self._init_runtime()
@@ -116,7 +117,9 @@ class OpenAIHTTPClient:
 
     @property
     def structured_output(self) -> bool:
-        return self.use_schema
+        # The configured value, not whether this server honoured the schema: a rerun must render
+        # the same prompts (and hit the same cache entries) whatever the first request found out.
+        return self.schema_requested
 
     def count_tokens(self, text: str) -> int:
         # The server's tokenizer is not visible from here: a conservative 3 characters per token.
