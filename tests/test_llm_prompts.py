@@ -7,6 +7,8 @@ import random
 
 import jsonschema
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from annotate.llm.prompts import (
     TEMPLATES,
@@ -151,3 +153,33 @@ def test_empty_table_renders_as_a_literal() -> None:
     assert json.loads(StepTable((), lossy=False).render()) == {}
     inp = bowl_on_plate()
     assert "range of timesteps" not in subtasks_prompt(inp, SUBTASKS, StepTable((StepRun(0, 0, "stop", "plate_1"),), False), False)
+
+
+def _merge_naively(runs: list[StepRun], max_entries: int) -> list[StepRun]:
+    """The merge rule written the obvious O(n^2) way, as the reference for the heap version."""
+    runs = list(runs)
+    while len(runs) > max(1, max_entries):
+        i = min(range(len(runs)), key=lambda k: (runs[k].size, k))
+        if i == 0 or i == len(runs) - 1:
+            j = 1 if i == 0 else i - 1
+        else:
+            same = [runs[k].nearest_object == runs[i].nearest_object for k in (i - 1, i + 1)]
+            if same[0] != same[1]:
+                j = i - 1 if same[0] else i + 1
+            else:
+                j = i - 1 if runs[i - 1].size <= runs[i + 1].size else i + 1
+        a, b = sorted((i, j))
+        keep = runs[a] if runs[a].size >= runs[b].size else runs[b]
+        runs[a:b + 1] = [StepRun(runs[a].first, runs[b].last, keep.motion, keep.nearest_object)]
+    return runs
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.tuples(st.integers(1, 6), st.sampled_from(["up", "down", "left"]), st.sampled_from(["bowl_1", "plate_1"])),
+                min_size=1, max_size=40), st.integers(1, 40))
+def test_heap_merge_matches_the_reference(spec: list[tuple[int, str, str]], max_entries: int) -> None:
+    runs, t = [], 0
+    for size, motion, obj in spec:
+        runs.append(StepRun(t, t + size - 1, motion, obj))
+        t += size
+    assert merge_runs(runs, max_entries) == _merge_naively(runs, max_entries)

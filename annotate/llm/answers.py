@@ -201,7 +201,7 @@ def _prose_explanations(prose: str, steps: list[str]) -> list[str]:
             continue
         m = _BULLET.match(line)
         bare = re.sub(r"[*_`]", "", line).translate(_CURLY).strip().strip("'\"").lower()
-        starts_with_step = any(h.match(bare) for h in heads if h.pattern)
+        starts_with_step = any(h.match(bare) for n, h in zip(names, heads) if n)
         if m or starts_with_step:
             items.append(m.group(1) if m else line)
         elif items:
@@ -260,8 +260,7 @@ def parse_plan(text: str, max_subtasks: int = MAX_SUBTASKS) -> PlanAnswer:
     if steps is None:
         raise AnswerError(["no Python list of steps was found in the answer; write the steps as a Python list of "
                            "strings, e.g. ['pick up the black bowl', 'place the bowl on the plate']"])
-    assert explanations is not None
-    return validate_plan(steps, explanations, max_subtasks)
+    return validate_plan(steps, explanations or [], max_subtasks)
 
 
 def validate_plan(steps: list[str], explanations: list[str], max_subtasks: int = MAX_SUBTASKS) -> PlanAnswer:

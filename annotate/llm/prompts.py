@@ -12,6 +12,7 @@ entry per subtask raises `PromptTooLong`, which the planner turns into a fallbac
 
 from __future__ import annotations
 
+import heapq
 import json
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -86,28 +87,48 @@ def collapse_steps(steps: list[StepEntry]) -> list[StepRun]:
 def merge_runs(runs: list[StepRun], max_entries: int) -> list[StepRun]:
     """Lossy: merge the shortest run into a neighbour until at most `max_entries` remain.
 
-    Ties go to the earliest run so the result is deterministic; the merged run keeps the label of
-    its longer part, so long, meaningful motions survive and short jitter disappears first."""
-    runs = list(runs)
+    The neighbour is the one near the same object, else the shorter one (the left on a tie); ties
+    between equally short runs go to the earliest, so the result is deterministic. The merged run
+    keeps the label of its longer part, so long, meaningful motions survive and short jitter goes
+    first. A heap over a linked list keeps this O(n log n) for episodes of thousands of runs."""
     max_entries = max(1, max_entries)
-    while len(runs) > max_entries:
-        i = min(range(len(runs)), key=lambda k: (runs[k].size, k))
-        left = i - 1 if i > 0 else None
-        right = i + 1 if i + 1 < len(runs) else None
-        if left is None or right is None:
-            j = left if right is None else right
+    n = len(runs)
+    if n <= max_entries:
+        return list(runs)
+    first = [r.first for r in runs]
+    last = [r.last for r in runs]
+    label = [(r.motion, r.nearest_object) for r in runs]
+    prev = list(range(-1, n - 1))
+    nxt = [*range(1, n), -1]
+    alive = [True] * n
+    heap = [(last[k] - first[k] + 1, first[k], k) for k in range(n)]
+    heapq.heapify(heap)
+    count = n
+    while count > max_entries:
+        size, start, i = heapq.heappop(heap)
+        if not alive[i] or size != last[i] - first[i] + 1 or start != first[i]:
+            continue  # stale entry: the run has grown or gone since it was pushed
+        left, right = prev[i], nxt[i]
+        if left == -1 or right == -1:
+            j = right if left == -1 else left
         else:
-            same_left = runs[left].nearest_object == runs[i].nearest_object
-            same_right = runs[right].nearest_object == runs[i].nearest_object
+            same_left = label[left][1] == label[i][1]
+            same_right = label[right][1] == label[i][1]
             if same_left != same_right:
                 j = left if same_left else right
             else:
-                j = left if runs[left].size <= runs[right].size else right
-        assert j is not None
-        a, b = sorted((i, j))
-        keep = runs[a] if runs[a].size >= runs[b].size else runs[b]
-        runs[a:b + 1] = [StepRun(runs[a].first, runs[b].last, keep.motion, keep.nearest_object)]
-    return runs
+                j = left if last[left] - first[left] <= last[right] - first[right] else right
+        a, b = (i, j) if first[i] < first[j] else (j, i)
+        if last[b] - first[b] > last[a] - first[a]:
+            label[a] = label[b]
+        last[a] = last[b]
+        alive[b] = False
+        nxt[a] = nxt[b]
+        if nxt[b] != -1:
+            prev[nxt[b]] = a
+        count -= 1
+        heapq.heappush(heap, (last[a] - first[a] + 1, first[a], a))
+    return [StepRun(first[k], last[k], *label[k]) for k in range(n) if alive[k]]
 
 
 def plan_prompt(inp: PlanningInput, structured: bool) -> str:
@@ -144,8 +165,10 @@ def fit_subtasks_prompt(
                             f"over the budget of {budget_tokens}")
     per_entry = max(1.0, (used - empty) / max(1, len(runs)))
     target = min(len(runs) - 1, int((budget_tokens - empty) / per_entry))
+    merged = runs
     while target >= 1:
-        table = StepTable(tuple(merge_runs(runs, target)), lossy=True)
+        merged = merge_runs(merged, target)  # merging on from the last state = merging from scratch
+        table = StepTable(tuple(merged), lossy=True)
         prompt = subtasks_prompt(inp, subtasks, table, structured)
         if count_tokens(prompt) <= budget_tokens:
             return prompt, table
