@@ -9,7 +9,8 @@ episode is labelled by the fallback (the grounded planner) and the reason is rec
 Many episodes are planned together (`plan_many`): each episode is a small dialogue (a generator
 that yields its next request and receives the answer), and the driver sends the current request of
 every unfinished episode as one batch. The HTTP backend runs a batch with bounded concurrency, vLLM
-as one batched generate; cached answers never reach the backend. Every answer is cached the moment
+as one batched generate; cached answers never reach the backend, and identical requests in a batch
+(the plan prompt of every demo of one task) are asked once. Every answer is cached the moment
 it arrives, so an interrupted run repeats only the calls that were in flight.
 
 Pickling: an LLMPlanner pickles to its client's configuration, its cache folder and its fallback
