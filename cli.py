@@ -16,6 +16,7 @@ import typer
 
 from annotate import __version__
 from annotate.commands.clevrskills import clevrskills_app
+from annotate.commands.hyt import hyt_app
 from annotate.commands.validate import validate
 
 app = typer.Typer(
@@ -33,6 +34,7 @@ app = typer.Typer(
     ),
 )
 app.add_typer(clevrskills_app, name="clevrskills")
+app.add_typer(hyt_app, name="hyt")
 app.command(epilog="Example:\n\n  annotate validate runs/cs3000")(validate)
 
 

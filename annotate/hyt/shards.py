@@ -1,0 +1,189 @@
+"""Read access to an annotated dataset for training: where each episode is, and its columns.
+
+A dataset folder (annotate.dataset) holds data/chunk-XXX/file-XXX.parquet with one row group per
+episode. Training streams episode by episode, so the unit here is an `EpisodeLocation` (file, row
+group) found from the Parquet footers alone; nothing but metadata is read when a dataset opens.
+Opening also checks, once and with errors that say what to do, everything the HyT samples need:
+the columns, their types, and that the dataset has thoughts at all.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from annotate.dataset import data_files
+from annotate.schema import IMAGE_TYPE
+
+IMAGE_COLUMN = "observation.images.base"
+TEXT_COLUMNS = ("task_prompt", "thought")
+OPTIONAL_TEXT = "gripper_text"  # ClevrSkills only; other sources have no gripper sentence
+INDEX_COLUMNS = ("episode_index", "frame_index", "index")
+
+
+class DatasetError(ValueError):
+    """The dataset cannot feed HyT training as it is; the message says why and what to do."""
+
+
+@dataclass(frozen=True)
+class EpisodeLocation:
+    """One episode in the shards: its row group, its rows' global indices, its thought count."""
+
+    file: Path
+    row_group: int
+    episode_index: int
+    start: int  # global `index` of its first frame
+    num_frames: int
+    num_thoughts: int
+
+
+@dataclass
+class EpisodeFrames:
+    """The columns of one episode that HyT samples use, as plain Python / numpy values."""
+
+    index: np.ndarray  # (T,) int64 global frame index
+    episode_index: np.ndarray
+    frame_index: np.ndarray
+    action: np.ndarray  # (T, D) float32
+    task_prompt: list[str]
+    thought: list[str | None]
+    gripper_text: list[str] | None
+    jpeg: list[bytes] | None
+
+    @property
+    def has_thought(self) -> np.ndarray:
+        return np.array([bool(t and t.strip()) for t in self.thought], dtype=bool)
+
+
+class ShardReader:
+    """Opens a dataset folder, checks it for HyT use, and reads episodes from its shards."""
+
+    def __init__(self, root: str | Path, images: bool = True) -> None:
+        self.root = Path(root)
+        info_path = self.root / "meta" / "info.json"
+        if not info_path.exists():
+            raise DatasetError(
+                f"{info_path} is missing: {self.root} is not a dataset written by annotate. Make one with "
+                f"e.g. `annotate clevrskills --out {self.root}`"
+            )
+        self.info: dict[str, Any] = json.loads(info_path.read_text())
+        self.files = data_files(self.root)
+        if not self.files:
+            raise DatasetError(f"{self.root / 'data'} holds no chunk-*/file-*.parquet shards; the dataset is empty or incomplete")
+        self.schema = pq.read_schema(self.files[0])
+        self._check_schema(self.files[0], self.schema, images)
+        self.images = images
+        self.has_gripper_text = OPTIONAL_TEXT in self.schema.names
+        self.action_dim = self.schema.field("action").type.list_size
+        self.episodes = self._locate()
+        if not self.episodes:
+            raise DatasetError(f"the shards under {self.root / 'data'} hold no episodes")
+
+    def _check_schema(self, path: Path, schema: pa.Schema, images: bool) -> None:
+        names = set(schema.names)
+        missing = [c for c in (*TEXT_COLUMNS, "action", *INDEX_COLUMNS) if c not in names]
+        if "thought" in missing:
+            raise DatasetError(
+                f"{path} has no 'thought' column: this dataset carries no thoughts, so HyT has nothing to "
+                "think or follow. Annotate it with thoughts (annotate clevrskills / libero ...), or train "
+                "act-only with weights={'act': 1.0}"
+            )
+        if missing:
+            raise DatasetError(f"{path} lacks column(s) {missing} that HyT samples need; re-annotate the dataset with annotate")
+        action = schema.field("action").type
+        if not pa.types.is_fixed_size_list(action) or not pa.types.is_floating(action.value_type):
+            raise DatasetError(f"{path}: column 'action' is {action}, expected a fixed-size list of floats")
+        if images:
+            if IMAGE_COLUMN not in names:
+                raise DatasetError(
+                    f"{path} has no '{IMAGE_COLUMN}' column (annotated with --images none?); pass images=False "
+                    "for text-only samples, or re-annotate with --images jpeg"
+                )
+            if schema.field(IMAGE_COLUMN).type != IMAGE_TYPE:
+                raise DatasetError(f"{path}: column '{IMAGE_COLUMN}' is {schema.field(IMAGE_COLUMN).type}, expected struct<bytes, path> (JPEG)")
+
+    def _locate(self) -> list[EpisodeLocation]:
+        out: list[EpisodeLocation] = []
+        for path in self.files:
+            pf = pq.ParquetFile(path)
+            if pf.schema_arrow.names != self.schema.names:
+                raise DatasetError(f"{path} has columns {pf.schema_arrow.names}, {self.files[0]} has {self.schema.names}; the shards come from different runs")
+            meta = pf.metadata
+            # Parquet leaf columns, not Arrow fields: the image struct alone is two leaves.
+            cols = {meta.schema.column(i).path: i for i in range(meta.num_columns)}
+            for rg in range(meta.num_row_groups):
+                group = meta.row_group(rg)
+                n = group.num_rows
+                ep_stats = group.column(cols["episode_index"]).statistics
+                ix_stats = group.column(cols["index"]).statistics
+                th_stats = group.column(cols["thought"]).statistics
+                if ep_stats is not None and ep_stats.has_min_max and ix_stats is not None and ix_stats.has_min_max:
+                    episode, start = int(ep_stats.min), int(ix_stats.min)
+                    if int(ep_stats.max) != episode:
+                        raise DatasetError(f"{path} row group {rg} holds several episodes; annotate writes one per row group")
+                else:  # no footer statistics: read the two small columns
+                    t = pf.read_row_group(rg, columns=["episode_index", "index"])
+                    episode, start = int(t.column(0)[0].as_py()), int(t.column(1)[0].as_py())
+                nulls = th_stats.null_count if th_stats is not None and th_stats.has_null_count else None
+                if nulls is None:
+                    thought = pf.read_row_group(rg, columns=["thought"]).column(0)
+                    nulls = thought.null_count
+                out.append(EpisodeLocation(path, rg, episode, start, n, n - int(nulls)))
+        return out
+
+    @property
+    def num_frames(self) -> int:
+        return sum(e.num_frames for e in self.episodes)
+
+    @property
+    def num_thoughts(self) -> int:
+        """Frames with a non-null thought (from the footers; empty strings count as thoughts here)."""
+        return sum(e.num_thoughts for e in self.episodes)
+
+    def columns(self) -> list[str]:
+        cols = [*INDEX_COLUMNS, "action", *TEXT_COLUMNS]
+        if self.has_gripper_text:
+            cols.append(OPTIONAL_TEXT)
+        if self.images:
+            cols.append(IMAGE_COLUMN)
+        return cols
+
+    def read(self, loc: EpisodeLocation) -> EpisodeFrames:
+        """Read one episode's row group. JPEG bytes stay encoded: decoding is the consumer's, lazily."""
+        t = pq.ParquetFile(loc.file).read_row_group(loc.row_group, columns=self.columns())
+        n = t.num_rows
+        action = t.column("action").combine_chunks()
+        values = action.flatten().to_numpy(zero_copy_only=False).astype(np.float32, copy=False).reshape(n, -1)
+        if action.null_count:
+            raise DatasetError(f"{loc.file} row group {loc.row_group} (episode {loc.episode_index}): column 'action' has {action.null_count} null rows")
+        task = t.column("task_prompt").to_pylist()
+        if any(p is None for p in task):
+            raise DatasetError(f"{loc.file} episode {loc.episode_index}: column 'task_prompt' has nulls; every frame needs its task prompt")
+        jpeg = None
+        if self.images:
+            jpeg = t.column(IMAGE_COLUMN).combine_chunks().field("bytes").to_pylist()
+            if any(b is None for b in jpeg):
+                raise DatasetError(f"{loc.file} episode {loc.episode_index}: column '{IMAGE_COLUMN}' has frames without JPEG bytes")
+        return EpisodeFrames(
+            index=t.column("index").to_numpy(),
+            episode_index=t.column("episode_index").to_numpy(),
+            frame_index=t.column("frame_index").to_numpy(),
+            action=values,
+            task_prompt=task,
+            thought=t.column("thought").to_pylist(),
+            gripper_text=t.column(OPTIONAL_TEXT).to_pylist() if self.has_gripper_text else None,
+            jpeg=jpeg,
+        )
+
+    def locate_index(self, index: int) -> tuple[EpisodeLocation, int]:
+        """The episode holding global frame `index`, and the row within it."""
+        for loc in self.episodes:
+            if loc.start <= index < loc.start + loc.num_frames:
+                return loc, index - loc.start
+        raise IndexError(f"frame index {index} is outside the dataset (0..{self.num_frames - 1})")
