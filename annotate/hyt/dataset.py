@@ -24,7 +24,7 @@ import numpy as np
 from torch.utils.data import IterableDataset, get_worker_info
 
 from annotate.hyt.action_tokenizer import ActionTokenizer, ActionVocabulary, TokenMode
-from annotate.hyt.encode import SampleEncoder
+from annotate.hyt.encode import SampleEncoder, check_processor
 from annotate.hyt.modality import ModalitySampler
 from annotate.hyt.samples import PlainSample, plain_sample
 from annotate.hyt.shards import DatasetError, EpisodeFrames, EpisodeLocation, ShardReader
@@ -104,6 +104,7 @@ class HyTDataset(IterableDataset):
         self.vocabulary: ActionVocabulary | None = None
         self.encoder: SampleEncoder | None = None
         if processor is not None:
+            check_processor(processor)
             self.vocabulary = ActionVocabulary.for_tokenizer(processor.tokenizer, action_tokens, vocab_size,
                                                              self.action_tokenizer.n_bins)
             self.encoder = SampleEncoder(processor, self.vocabulary)

@@ -37,19 +37,25 @@ class Prefix:
     pixel_values: np.ndarray | None  # (C, H, W) float32
 
 
+def check_processor(processor: Any) -> Any:
+    """Refuse what is not a PaliGemma-style processor, before anything uses it; returns its tokenizer."""
+    tokenizer = getattr(processor, "tokenizer", None)
+    if tokenizer is None or not hasattr(processor, "image_processor"):
+        raise TypeError(
+            f"processor {type(processor).__name__} is not a PaliGemma-style processor (it needs .tokenizer "
+            "and .image_processor, e.g. transformers.PaliGemmaProcessor); pass processor=None for plain samples"
+        )
+    for name in ("bos_token", "eos_token", "pad_token"):
+        if getattr(tokenizer, name, None) is None:
+            raise ValueError(f"the processor's tokenizer has no {name}; set one (tokenizer.{name} = ...) before training")
+    return tokenizer
+
+
 class SampleEncoder:
     """Turns plain samples into input_ids / attention_mask / token_type_ids / labels / pixel_values."""
 
     def __init__(self, processor: Any, vocabulary: ActionVocabulary) -> None:
-        tokenizer = getattr(processor, "tokenizer", None)
-        if tokenizer is None or not hasattr(processor, "image_processor"):
-            raise TypeError(
-                f"processor {type(processor).__name__} is not a PaliGemma-style processor (it needs .tokenizer "
-                "and .image_processor, e.g. transformers.PaliGemmaProcessor); pass processor=None for plain samples"
-            )
-        for name in ("bos_token", "eos_token", "pad_token"):
-            if getattr(tokenizer, name, None) is None:
-                raise ValueError(f"the processor's tokenizer has no {name}; set one (tokenizer.{name} = ...) before training")
+        tokenizer = check_processor(processor)
         self.processor = processor
         self.tokenizer = tokenizer
         self.vocabulary = vocabulary
