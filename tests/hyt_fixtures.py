@@ -37,16 +37,18 @@ def annotate_bundled(out: Path, *extra: str) -> Path:
     return out
 
 
-def rewrite_shards(src: Path, dst: Path, transform: Callable[[pa.Table, int], pa.Table]) -> Path:
+def rewrite_shards(src: Path, dst: Path, transform: Callable[[pa.Table, int], pa.Table],
+                   write_statistics: bool = True) -> Path:
     """Copy a dataset, passing every episode's row group through `transform(table, episode)`.
 
-    One row group per episode is kept, as the writer makes them."""
+    One row group per episode is kept, as the writer makes them; write_statistics=False writes
+    footers without column statistics, as some other Parquet writers do."""
     shutil.copytree(src, dst)
     for path in data_files(dst):
         pf = pq.ParquetFile(path)
         tables = [transform(pf.read_row_group(rg), rg) for rg in range(pf.num_row_groups)]
         pf.close()
-        with pq.ParquetWriter(path, tables[0].schema) as writer:
+        with pq.ParquetWriter(path, tables[0].schema, write_statistics=write_statistics) as writer:
             for t in tables:
                 writer.write_table(t, row_group_size=max(len(t), 1))
     return dst

@@ -132,6 +132,16 @@ def test_sources_without_gripper_text_get_prompts_without_it(cs_dataset: Path, t
             assert s["prompt"].endswith("? <act>") or s["prompt"].endswith("? <think>")
 
 
+def test_shards_without_footer_statistics_are_located_by_reading(cs_dataset: Path, tmp_path: Path) -> None:
+    bare = rewrite_shards(cs_dataset, tmp_path / "bare", lambda t, ep: t, write_statistics=False)
+    a = HyTDataset(bare, processor=None, images=False, seed=2)
+    b = HyTDataset(cs_dataset, processor=None, images=False, seed=2)
+    assert a.reader.episodes[0].num_frames == b.reader.episodes[0].num_frames
+    assert [(e.episode_index, e.start, e.num_frames, e.num_thoughts) for e in a.reader.episodes] == \
+        [(e.episode_index, e.start, e.num_frames, e.num_thoughts) for e in b.reader.episodes]
+    assert [key(s) for s in a] == [key(s) for s in b]
+
+
 def test_bad_inputs_name_the_problem_and_the_fix(cs_no_images: Path, tmp_path: Path) -> None:
     with pytest.raises(DatasetError, match=r"annotate clevrskills --out"):
         HyTDataset(tmp_path, processor=None)
