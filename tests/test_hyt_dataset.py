@@ -219,3 +219,10 @@ def test_collate_pads_right_and_keeps_pads_out_of_the_loss(cs_dataset: Path, tin
     assert batch["modality"].shape == (6,) and batch["index"].shape == (6,)
     with pytest.raises(TypeError, match="tokenized samples"):
         collate([{"modality": "act"}])
+
+
+def test_action_ids_that_collide_with_text_tokens_are_refused(cs_dataset: Path, tiny_proc) -> None:
+    # A 'vocabulary' of 300 puts the bins on ids 44..299: ordinary BPE tokens of this tokenizer.
+    ds = HyTDataset(cs_dataset, processor=tiny_proc, images=False, vocab_size=300)
+    with pytest.raises(ValueError, match=r"tokenizes into action token ids.*action_tokens='added'"):
+        ds.sample(0)

@@ -8,7 +8,8 @@ Prompts come from the same templates and the same encoder as training, so train 
 cannot drift apart. Decoding is greedy and constrained: where an action token is due, only the
 256 action ids are allowed, so every answer decodes into a valid action; after the D-th action
 token only <eos> is. In think mode the thought phase is free text (no <eos>, <pad> or <image>)
-and ends at the first action token the model emits, or after `max_thought_tokens`.
+and ends at the first action token the model emits, or after `max_thought_tokens` (default 256,
+room for LIBERO's multi-line chains of thought as well as ClevrSkills' one-liners).
 """
 
 from __future__ import annotations
@@ -77,7 +78,11 @@ class HyTPolicy:
     """A trained model, its processor and action binning, queried in act / think / follow mode."""
 
     def __init__(self, model: Any, processor: Any, action_tokenizer: ActionTokenizer, vocabulary: ActionVocabulary,
-                 max_thought_tokens: int = 96) -> None:
+                 max_thought_tokens: int = 256) -> None:
+        size = model.get_output_embeddings().weight.shape[0]
+        if int(vocabulary.token_ids.max()) >= size:
+            raise ValueError(f"action token id {int(vocabulary.token_ids.max())} is outside the model's output vocabulary "
+                             f"of {size}; call annotate.hyt.ensure_vocabulary(model, vocabulary, tokenizer) first")
         self.model = model
         self.processor = processor
         self.action_tokenizer = action_tokenizer
