@@ -226,3 +226,17 @@ def test_action_ids_that_collide_with_text_tokens_are_refused(cs_dataset: Path, 
     ds = HyTDataset(cs_dataset, processor=tiny_proc, images=False, vocab_size=300)
     with pytest.raises(ValueError, match=r"tokenizes into action token ids.*action_tokens='added'"):
         ds.sample(0)
+
+
+def test_fast_prefix_path_equals_the_processor_call(cs_dataset: Path, tiny_proc) -> None:
+    ds = HyTDataset(cs_dataset, processor=tiny_proc, seed=0)
+    plain = HyTDataset(cs_dataset, processor=None, seed=0)
+    enc = ds.encoder
+    first = plain.sample(0)
+    enc.prefix(first["prompt"], first["image"])
+    assert enc._layout_checked is True  # PaliGemma's layout was reproduced, the fast path is on
+    for index in (5, 150, 382):
+        s = plain.sample(index)
+        fast, slow = enc.prefix(s["prompt"], s["image"]), enc._processor_prefix(s["prompt"], s["image"])
+        assert np.array_equal(fast.input_ids, slow.input_ids)
+        assert np.array_equal(fast.pixel_values, slow.pixel_values)

@@ -5,8 +5,9 @@ The sequence follows PaliGemma's prefix-LM layout:
     [<image> x N] <bos> prompt "\\n"  |  target text ids  action ids  <eos>
     \\______________ prefix _________/ \\____________ suffix (loss) ____________/
 
-The prefix comes from the processor itself (`processor(images=..., text="<image>" + prompt)`),
-so image tokens, <bos> and the "\\n" separator are exactly what the model was pretrained with;
+The prefix is the processor's own (`processor(images=..., text="<image>" + prompt)`), so image
+tokens, <bos> and the "\\n" separator are exactly what the model was pretrained with (after the
+first sample has shown that image processor + cached text ids reproduce it, those are used);
 token_type_ids are 0 there (bidirectional attention) and 1 on the suffix (causal). Action bins
 enter as token ids, never as text, because a bin id decoded to text and re-tokenized need not
 give the same id back. Labels are -100 on the prefix, so the loss covers exactly the targets:
@@ -67,6 +68,8 @@ class SampleEncoder:
             raise ValueError(f"action token id {top} is outside the tokenizer ({len(tokenizer)} ids)")
         # A plain dict (not functools.lru_cache) so the encoder pickles into spawned DataLoader workers.
         self._cache: dict[str, tuple[int, ...]] = {}
+        self._layout_checked: bool | None = None  # None: not yet compared with the processor
+        self._image_ids = np.zeros(0, dtype=np.int64)
 
     def _text_ids(self, text: str) -> tuple[int, ...]:
         ids = self._cache.get(text)
@@ -88,13 +91,33 @@ class SampleEncoder:
         return tuple(ids)
 
     def prefix(self, prompt: str, image: Any | None) -> Prefix:
-        """The prefix ids of a prompt: through the processor with an image, else <bos> prompt "\\n"."""
+        """The prefix ids of a prompt (and the image's pixel values): the processor's layout."""
         if image is None:
-            ids = (int(self.tokenizer.bos_token_id), *self._text_ids(prompt + "\n"))
-            return Prefix(np.asarray(ids, dtype=np.int64), None)
+            return Prefix(self._text_prefix(prompt), None)
+        if self._layout_checked:
+            pixels = self.processor.image_processor(images=image, return_tensors="np")["pixel_values"][0]
+            ids = np.concatenate([self._image_ids, self._text_prefix(prompt)])
+            return Prefix(ids, np.asarray(pixels, dtype=np.float32))
+        full = self._processor_prefix(prompt, image)
+        if self._layout_checked is None:
+            # The fast path (image processor + cached text ids) skips the processor's per-call
+            # tokenization and argument handling (2-3x on the image path), but only once it has
+            # reproduced the processor's own output exactly; otherwise every call goes through it.
+            n = int(getattr(self.processor, "image_seq_length", 0) or 0)
+            self._image_ids = np.full(n, getattr(self.processor, "image_token_id", -1), dtype=np.int64)
+            fast = np.concatenate([self._image_ids, self._text_prefix(prompt)])
+            pixels = self.processor.image_processor(images=image, return_tensors="np")["pixel_values"][0]
+            self._layout_checked = bool(np.array_equal(fast, full.input_ids) and np.array_equal(pixels, full.pixel_values))
+        return full
+
+    def _text_prefix(self, prompt: str) -> np.ndarray:
+        """<bos> prompt "\\n" as ids: PaliGemma's prefix after its image tokens."""
+        return np.asarray((int(self.tokenizer.bos_token_id), *self._text_ids(prompt + "\n")), dtype=np.int64)
+
+    def _processor_prefix(self, prompt: str, image: Any) -> Prefix:
         out = self.processor(images=image, text=self.image_token + prompt, return_tensors="np")
         ids = np.asarray(out["input_ids"][0], dtype=np.int64)
-        text_part = ids[ids != self.processor.image_token_id]
+        text_part = ids[ids != getattr(self.processor, "image_token_id", -1)]
         if self.vocabulary.is_action(text_part).any():
             self._tokenize(prompt + "\n")  # raises the explanatory error
         return Prefix(ids, np.asarray(out["pixel_values"][0], dtype=np.float32))
