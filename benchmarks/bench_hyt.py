@@ -8,8 +8,10 @@ Each path streams whole epochs of HyTDataset (reading the Parquet row groups, dr
 binning actions, formatting, and for the tokenized paths running the PaliGemma processor with a
 224 px SigLIP image processor, 256 image tokens, as PaliGemma-2 224) until --seconds have passed.
 The tokenizer is the tiny offline BPE (a real Gemma tokenizer is a larger vocabulary, similar
-per-call cost). The batched rows add HyTCollator through a DataLoader. Ratios are against the
-plain text-only path. Run on an otherwise idle machine; the load average is printed with the table.
+per-call cost). The batched rows add HyTCollator through a DataLoader with persistent workers.
+Ratios are against the plain text-only path. Samples per CPU-second (this process) is printed
+beside wall-clock samples/s because it is far less sensitive to other jobs on a shared machine;
+the load average is printed with the table.
 """
 
 from __future__ import annotations
@@ -44,16 +46,19 @@ def make_dataset(work: Path, episodes: int) -> Path:
     return work / "ds"
 
 
-def rate(make_iter: Any, seconds: float, per_item: int = 1) -> tuple[int, float]:
-    """Samples and elapsed time over whole epochs until `seconds` have passed."""
-    n, start, epoch = 0, time.perf_counter(), 0
+def rate(make_iter: Any, seconds: float, per_item: Any = 1) -> tuple[int, float, float]:
+    """Samples, wall time and this process's CPU time over whole epochs until `seconds` have passed.
+
+    CPU time is the steadier figure on a shared machine (other jobs stretch wall time, not it);
+    with DataLoader workers the work happens in other processes, so only wall time counts there."""
+    n, start, cpu_start, epoch = 0, time.perf_counter(), time.process_time(), 0
     while True:
         for item in make_iter(epoch):
             n += per_item(item) if callable(per_item) else per_item
         epoch += 1
         elapsed = time.perf_counter() - start
         if elapsed >= seconds:
-            return n, elapsed
+            return n, elapsed, time.process_time() - cpu_start
 
 
 def main() -> None:
@@ -92,28 +97,31 @@ def main() -> None:
             return make
 
         probe = HyTDataset(root, processor=None, images=False)
-        rows: list[tuple[str, int, float]] = []
-        for name, make, per in [
-            ("plain, no images", stream(None, False), 1),
-            ("plain, images (JPEG decode)", stream(None, True), 1),
-            ("tokenized, no images", stream(processor, False), 1),
-            ("tokenized, images (224 px)", stream(processor, True), 1),
-            *[(f"batched {args.batch_size}, images, {w} workers", batched(w), lambda b: len(b["index"]))
+        rows: list[tuple[str, int, float, float | None]] = []
+        for name, make, per, in_process in [
+            ("plain, no images", stream(None, False), 1, True),
+            ("plain, images (JPEG decode)", stream(None, True), 1, True),
+            ("tokenized, no images", stream(processor, False), 1, True),
+            ("tokenized, images (224 px)", stream(processor, True), 1, True),
+            *[(f"batched {args.batch_size}, images, {w} workers", batched(w), lambda b: len(b["index"]), w == 0)
               for w in args.workers],
         ]:
-            n, elapsed = rate(make, args.seconds, per)
-            rows.append((name, n, elapsed))
+            n, elapsed, cpu = rate(make, args.seconds, per)
+            rows.append((name, n, elapsed, cpu if in_process else None))
 
         load = os.getloadavg()
         print(f"\nHyT data path on {root} ({probe.num_frames} frames, {probe.num_episodes} episodes), "
               f"torch threads {args.threads}, load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}, "
               f"{os.cpu_count()} CPUs\n")
-        base = rows[0][1] / rows[0][2]
-        print(f"| {'path':<34} | {'samples':>8} | {'seconds':>7} | {'samples/s':>9} | {'ratio':>6} |")
-        print(f"|{'-' * 36}|{'-' * 10}|{'-' * 9}|{'-' * 11}|{'-' * 8}|")
-        for name, n, elapsed in rows:
+        base_wall = rows[0][1] / rows[0][2]
+        base_cpu = rows[0][1] / rows[0][3]
+        print(f"| {'path':<34} | {'samples':>8} | {'wall s':>7} | {'samples/s':>9} | {'ratio':>6} "
+              f"| {'samples/CPU-s':>13} | {'ratio':>6} |")
+        print(f"|{'-' * 36}|{'-' * 10}|{'-' * 9}|{'-' * 11}|{'-' * 8}|{'-' * 15}|{'-' * 8}|")
+        for name, n, elapsed, cpu in rows:
             r = n / elapsed
-            print(f"| {name:<34} | {n:>8} | {elapsed:>7.2f} | {r:>9.1f} | {r / base:>6.3f} |")
+            per_cpu = f"{n / cpu:>13.1f} | {n / cpu / base_cpu:>6.3f}" if cpu else f"{'n/a':>13} | {'':>6}"
+            print(f"| {name:<34} | {n:>8} | {elapsed:>7.2f} | {r:>9.1f} | {r / base_wall:>6.3f} | {per_cpu} |")
 
 
 if __name__ == "__main__":
