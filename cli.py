@@ -17,6 +17,7 @@ import typer
 from annotate import __version__
 from annotate.commands.clevrskills import clevrskills_app
 from annotate.commands.validate import validate
+from annotate.commands.view import VIEW_EPILOG, view
 
 app = typer.Typer(
     name="annotate",
@@ -34,6 +35,7 @@ app = typer.Typer(
 )
 app.add_typer(clevrskills_app, name="clevrskills")
 app.command(epilog="Example:\n\n  annotate validate runs/cs3000")(validate)
+app.command(epilog=VIEW_EPILOG)(view)
 
 
 @app.callback(invoke_without_command=True)

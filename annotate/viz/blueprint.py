@@ -1,0 +1,55 @@
+"""The viewer layout: one tab per episode, each arranged the same way, nothing to drag by hand.
+
+Left: what the robot sees (camera with boxes and gripper pixel) above what it is told and thinks
+(the thought, the task prompt, every other label). Right: what it does (the end-effector path in
+3D with the motion arrow, gripper / suction scalars, the subtask tracks). Tabs make several
+episodes selectable in one recording; each tab's views are rooted at that episode's entities, so
+episodes never bleed into each other's panels.
+"""
+
+from __future__ import annotations
+
+import rerun.blueprint as rrb
+
+from annotate.viz.columns import ViewColumns
+from annotate.viz.record import TIMELINE, episode_path
+
+
+def episode_layout(index: int, columns: ViewColumns) -> rrb.Container:
+    root = episode_path(index)
+    texts = [
+        rrb.TextDocumentView(origin=f"{root}/thought", name="thought"),
+        rrb.TextDocumentView(origin=f"{root}/task", name="task prompt"),
+        rrb.TextDocumentView(origin=f"{root}/labels", name="labels"),
+    ]
+    if columns.camera is not None:
+        left = rrb.Vertical(rrb.Spatial2DView(origin=f"{root}/camera", name="camera"), *texts,
+                            row_shares=[4, 1, 1, 2])
+    else:
+        left = rrb.Vertical(*texts, row_shares=[1, 1, 2])
+    right_views: list[rrb.View] = []
+    shares: list[float] = []
+    if columns.ee_xyz is not None:
+        right_views.append(rrb.Spatial3DView(origin=f"{root}/world", name="end effector"))
+        shares.append(4)
+    if columns.gripper_scalars:
+        right_views.append(rrb.TimeSeriesView(origin=f"{root}/gripper", name="gripper"))
+        shares.append(1.5)
+    right_views.append(rrb.StateTimelineView(origin=root, contents=[f"{root}/subtask", f"{root}/subtask_kind"],
+                                             name="subtasks"))
+    shares.append(1)
+    right = rrb.Vertical(*right_views, row_shares=shares)
+    return rrb.Horizontal(left, right, column_shares=[1, 1], name=f"episode {index}")
+
+
+def view_blueprint(indices: list[int], columns: ViewColumns) -> rrb.Blueprint:
+    """Tabs of episodes (the first one active), the frame timeline, side panels out of the way."""
+    tabs = rrb.Tabs(*[episode_layout(i, columns) for i in indices], active_tab=0)
+    return rrb.Blueprint(
+        tabs,
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(state="expanded", timeline=TIMELINE),
+        auto_layout=False,
+        auto_views=False,
+    )

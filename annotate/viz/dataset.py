@@ -1,0 +1,162 @@
+"""Open a labelled LeRobot v3.0 dataset for viewing and read one episode at a time.
+
+Why not read the whole dataset: a 3000-episode run is gigabytes of JPEGs, and the viewer shows a
+handful of episodes. meta/episodes says which data file holds an episode; the row-group
+statistics of `episode_index` (annotate writes one row group per episode) say which row group,
+so only that episode's rows are decoded. Datasets from other writers, with several episodes per
+row group, still work: the candidate row groups are read and filtered.
+"""
+
+from __future__ import annotations
+
+import json
+from itertools import groupby
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.parquet as pq
+
+from annotate.dataset import DATA_PATH, data_files
+
+# The columns without which there is nothing to inspect.
+REQUIRED_COLUMNS = ("frame_index", "observation.state", "thought", "subtask", "task_prompt")
+_EPISODE_META_COLUMNS = ("episode_index", "length", "tasks", "data/chunk_index", "data/file_index")
+
+
+class ViewError(Exception):
+    """A problem with what the user asked to view; the message says what to do instead."""
+
+
+@dataclass(frozen=True)
+class EpisodeMeta:
+    """One row of meta/episodes: where the episode lives and what it is."""
+
+    index: int
+    length: int
+    task: str
+    data_file: Path | None
+    extra: dict[str, Any]  # hyt/* fields (source key, task group, success, ...)
+
+
+@dataclass
+class ViewDataset:
+    """A dataset folder opened for viewing: its info.json, schema and episode index."""
+
+    root: Path
+    info: dict[str, Any]
+    schema: pa.Schema
+    episodes: dict[int, EpisodeMeta]
+
+    @property
+    def name(self) -> str:
+        return self.root.name
+
+    @property
+    def fps(self) -> float:
+        return float(self.info.get("fps") or 0.0)
+
+    def feature_names(self, column: str) -> list[str] | None:
+        """The names of a vector feature's entries, as info.json lists them (LeRobot allows a
+        plain list or a dict of lists, e.g. {"motors": [...]})."""
+        names = self.info.get("features", {}).get(column, {}).get("names")
+        if isinstance(names, dict):
+            names = next((v for v in names.values() if isinstance(v, list)), None)
+        if isinstance(names, list) and all(isinstance(n, str) for n in names):
+            return names
+        return None
+
+    def read_episode(self, index: int) -> pa.Table:
+        """The rows of one episode, ordered by frame_index."""
+        meta = self.episodes.get(index)
+        if meta is None:
+            raise ViewError(f"episode {index} is not in {self.root}; it has {describe_indices(sorted(self.episodes))}")
+        files = [meta.data_file] if meta.data_file is not None and meta.data_file.exists() else data_files(self.root)
+        parts = [_read_episode_rows(path, index) for path in files]
+        table = pa.concat_tables([p for p in parts if p is not None and len(p)] or [self.schema.empty_table()])
+        if len(table) == 0:
+            raise ViewError(f"episode {index} is listed in meta/episodes but has no rows in {self.root / 'data'}; "
+                            f"the dataset looks damaged, run `annotate validate {self.root}`")
+        return table.sort_by("frame_index")
+
+
+def open_dataset(root: str | Path) -> ViewDataset:
+    """Open `root` for viewing, or explain what a viewable dataset looks like."""
+    root = Path(root).expanduser()
+    expected = ("expected a dataset written by annotate (LeRobot v3.0: meta/info.json, meta/episodes/, "
+                "data/chunk-000/file-000.parquet), e.g. `annotate clevrskills --out runs/cs`")
+    if not root.is_dir():
+        raise ViewError(f"{root} is not a folder; {expected}")
+    info_path = root / "meta" / "info.json"
+    if not info_path.is_file():
+        raise ViewError(f"{root} is not a dataset: no meta/info.json; {expected}")
+    try:
+        info = json.loads(info_path.read_text())
+    except json.JSONDecodeError as exc:
+        raise ViewError(f"{info_path} is not valid JSON ({exc}); {expected}") from None
+    version = info.get("codebase_version")
+    if version != "v3.0":
+        raise ViewError(f"{root} is a LeRobot {version or 'unknown-version'} dataset; the viewer reads v3.0, "
+                        f"which annotate writes")
+    files = data_files(root)
+    if not files:
+        raise ViewError(f"{root} has no data files ({DATA_PATH.replace('{chunk_index:03d}', 'XXX').replace('{file_index:03d}', 'XXX')}); "
+                        f"{expected}")
+    schema = pq.read_schema(files[0])
+    missing = [c for c in REQUIRED_COLUMNS if c not in schema.names]
+    if missing:
+        raise ViewError(f"{root} has no HyT labels: columns {missing} are missing from {files[0].name}; "
+                        f"label it first, e.g. `annotate clevrskills --input ... --out {root}`")
+    episodes = _read_episode_meta(root)
+    if not episodes:
+        raise ViewError(f"{root} has no episodes (meta/episodes is empty); see meta/manifest.json for rejects")
+    return ViewDataset(root=root, info=info, schema=schema, episodes=episodes)
+
+
+def _read_episode_meta(root: Path) -> dict[int, EpisodeMeta]:
+    paths = sorted((root / "meta" / "episodes").glob("chunk-*/file-*.parquet"))
+    if not paths:
+        raise ViewError(f"{root} has no meta/episodes/chunk-*/file-*.parquet; is the run complete? "
+                        f"(a run in progress keeps .staging/; run the same annotate command again to finish it)")
+    episodes: dict[int, EpisodeMeta] = {}
+    for path in paths:
+        table = pq.read_table(path)
+        for row in table.to_pylist():
+            index = int(row["episode_index"])
+            chunk, file = row.get("data/chunk_index"), row.get("data/file_index")
+            data_file = root / DATA_PATH.format(chunk_index=chunk, file_index=file) if chunk is not None and file is not None else None
+            tasks = row.get("tasks") or []
+            extra = {k.removeprefix("hyt/"): v for k, v in row.items() if k.startswith("hyt/")}
+            episodes[index] = EpisodeMeta(index=index, length=int(row.get("length") or 0),
+                                          task=str(tasks[0]) if tasks else "", data_file=data_file, extra=extra)
+    return episodes
+
+
+def _read_episode_rows(path: Path, index: int) -> pa.Table | None:
+    """Rows of episode `index` in one data file, reading only row groups that can hold it."""
+    pf = pq.ParquetFile(path)
+    col = pf.schema_arrow.get_field_index("episode_index")
+    if col < 0:
+        return None
+    groups = []
+    for rg in range(pf.num_row_groups):
+        stats = pf.metadata.row_group(rg).column(col).statistics
+        if stats is None or not stats.has_min_max or stats.min <= index <= stats.max:
+            groups.append(rg)
+    if not groups:
+        return None
+    table = pf.read_row_groups(groups)
+    return table.filter(pc.equal(table.column("episode_index"), index))
+
+
+def describe_indices(indices: list[int]) -> str:
+    """'episodes 0-5, 7, 9-12' for a sorted list: short enough to print in an error."""
+    if not indices:
+        return "no episodes"
+    runs: list[str] = []
+    for _, run in groupby(enumerate(indices), key=lambda pair: pair[1] - pair[0]):
+        values = [v for _, v in run]
+        runs.append(str(values[0]) if len(values) == 1 else f"{values[0]}-{values[-1]}")
+    return f"{'episode' if len(indices) == 1 else 'episodes'} {', '.join(runs)}"
