@@ -179,7 +179,7 @@ def _labels_markdown(table: pa.Table, columns: ViewColumns, meta: EpisodeMeta, n
     docs = []
     for t in range(n):
         lines = [f"**episode {meta.index}** · frame {frame_index[t]} of {n}"]
-        lines += [f"**{name}**: {_escape_md(values[name][t])}" for name in columns.texts if values[name][t]]
+        lines += [f"**{_escape_md(name)}**: {_escape_md(values[name][t])}" for name in columns.texts if values[name][t]]
         docs.append("\n\n".join(lines))
     return docs
 
