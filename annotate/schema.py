@@ -131,12 +131,16 @@ def lerobot_feature(field: pa.Field, names: list[str] | None = None, image_shape
         assert image_shape is not None
         return {"dtype": "image", "shape": list(image_shape), "names": ["height", "width", "channels"]}
     if pa.types.is_fixed_size_list(t):
-        return {"dtype": str(t.value_type), "shape": [t.list_size], "names": names}
+        return {"dtype": _lerobot_dtype(t.value_type), "shape": [t.list_size], "names": names}
     if pa.types.is_list(t) or pa.types.is_struct(t):
         return {"dtype": "struct" if pa.types.is_struct(t) else "list", "shape": [1], "names": None,
                 "arrow_type": str(t)}
-    dtype = {"bool": "bool", "string": "string"}.get(str(t), str(t))
-    return {"dtype": dtype, "shape": [1], "names": None}
+    return {"dtype": _lerobot_dtype(t), "shape": [1], "names": None}
+
+
+def _lerobot_dtype(t: pa.DataType) -> str:
+    """LeRobot (numpy) names: Arrow calls float32 'float' and float64 'double'."""
+    return {"float": "float32", "double": "float64", "halffloat": "float16"}.get(str(t), str(t))
 
 
 def hf_feature(t: pa.DataType) -> dict[str, Any]:

@@ -159,6 +159,16 @@ def test_native_viewer_without_a_display_says_what_to_use(sample_dataset: Path, 
     assert "no display" in result.output and "--web" in result.output and "--save" in result.output
 
 
+def test_info_json_names_float_dtypes_as_lerobot_does(sample_dataset: Path) -> None:
+    """Foundation fix found while reading info.json for the viewer: Arrow's str(float32) is
+    'float', LeRobot's feature dtype is 'float32'."""
+    features = json.loads((sample_dataset / "meta" / "info.json").read_text())["features"]
+    assert features["observation.state"]["dtype"] == "float32"
+    assert features["action"]["dtype"] == "float32"
+    assert features["timestamp"]["dtype"] == "float32"
+    assert features["frame_index"]["dtype"] == "int64"
+
+
 # --------------------------------------------------------------------------- a LIBERO-like dataset
 
 LIBERO_STATE_NAMES = ["gripper_qpos", "x", "y", "z", "qx", "qy", "qz", "qw"]

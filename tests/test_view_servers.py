@@ -79,7 +79,7 @@ class HeadlessChromium:
     FLAGS = ("--headless", "--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
              "--ignore-gpu-blocklist", "--disable-background-networking", "--disable-component-update",
              "--disable-sync", "--disable-default-apps", "--no-first-run", "--no-default-browser-check",
-             "--window-size=1280,800",
+             "--window-size=1280,720",
              # offline: resolve nothing but 127.0.0.1, in case the page policy let something through
              "--host-resolver-rules=MAP * ~NOTFOUND, EXCLUDE 127.0.0.1")
 
@@ -159,23 +159,36 @@ def colour_stats(image: Image.Image) -> tuple[int, float]:
     return len(colours), max(colours)[0] / (image.width * image.height)
 
 
-def wait_for_viewer(browser: HeadlessChromium, timeout_s: float) -> Image.Image:
-    """Poll until the wasm viewer has replaced its loading screen and drawn a rich frame twice."""
+def dominant_colour(jpeg: bytes) -> tuple[int, int, int]:
+    """The most common colour of a camera frame (the table top), to find it on screen."""
+    image = Image.open(io.BytesIO(jpeg)).convert("RGB").quantize(colors=8).convert("RGB")
+    return max(image.getcolors(image.width * image.height))[1]
+
+
+def share_near(image: Image.Image, colour: tuple[int, int, int], tolerance: int = 12) -> float:
+    import numpy as np
+
+    pixels = np.asarray(image, dtype=np.int16)
+    close = (np.abs(pixels - np.array(colour, dtype=np.int16)) <= tolerance).all(axis=2)
+    return float(close.mean())
+
+
+def wait_for_viewer(browser: HeadlessChromium, camera_colour: tuple[int, int, int], timeout_s: float) -> Image.Image:
+    """Poll until the wasm viewer has drawn the episode: a rich frame with the camera image on it."""
     deadline = time.monotonic() + timeout_s
-    state: Any = None
-    previous = 0
+    last: tuple[Any, ...] = ()
     while time.monotonic() < deadline:
-        time.sleep(2)
-        state = browser.evaluate("JSON.stringify({canvas: !!document.getElementById('the_canvas_id'), "
-                                 "text: document.body.innerText.slice(0, 200)})")
-        info = json.loads(state)
-        assert "Rerun has crashed" not in info["text"], info["text"]
+        text = browser.evaluate("document.body.innerText.slice(0, 300)") or ""
+        assert "Rerun has crashed" not in text, text
         shot = browser.screenshot()
-        colours, _ = colour_stats(shot)
-        if info["canvas"] and not info["text"].strip() and colours > 1000 and previous > 1000:
+        colours, dominant = colour_stats(shot)
+        camera = share_near(shot, camera_colour)
+        if colours > 1000 and camera > 0.01:
             return shot
-        previous = colours if info["canvas"] and not info["text"].strip() else 0
-    raise AssertionError(f"the web viewer did not render within {timeout_s:.0f} s; last state {state}")
+        last = (colours, dominant, camera, text[:80])
+        time.sleep(1)
+    raise AssertionError(f"the web viewer did not draw the episode within {timeout_s:.0f} s; last "
+                         f"(colours, dominant share, camera share, page text) = {last}")
 
 
 # --------------------------------------------------------------------------- the tests
@@ -183,6 +196,8 @@ def wait_for_viewer(browser: HeadlessChromium, timeout_s: float) -> Image.Image:
 
 def test_web_viewer_renders_offline_on_localhost(dataset: Path, private_cache: Path, tmp_path: Path) -> None:
     port, grpc_port = free_port(), free_port()
+    frames = plan_view(dataset, ["1"]).dataset.read_episode(1).column("observation.images.base")
+    camera_colour = dominant_colour(frames.combine_chunks().field("bytes")[-1].as_py())  # the cursor starts at the end
     env = {**os.environ, "PYTHONPATH": f"{REPO}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}
     server = subprocess.Popen(
         [sys.executable, "-c", "from cli import main; main()", "view", str(dataset), "--episode", "1",
@@ -213,10 +228,11 @@ def test_web_viewer_renders_offline_on_localhost(dataset: Path, private_cache: P
 
         browser = HeadlessChromium(tmp_path / "chromium-profile")
         browser.open(url)
-        shot = wait_for_viewer(browser, timeout_s=90)
+        shot = wait_for_viewer(browser, camera_colour, timeout_s=120)
         shot.save(tmp_path / "web-viewer.png")
         colours, dominant = colour_stats(shot)
-        assert colours > 1000 and dominant < 0.9, (colours, dominant)
+        assert colours > 1000 and dominant < 0.9, (colours, dominant)  # not blank, not one background
+        assert share_near(shot, camera_colour) > 0.01  # the episode's camera frame is on screen
 
         # nothing left the machine: every request to another host was refused by the page policy
         outside = {rid: u for rid, u in browser.requests.items()

@@ -31,13 +31,13 @@ def episode_layout(index: int, columns: ViewColumns) -> rrb.Container:
     shares: list[float] = []
     if columns.ee_xyz is not None:
         right_views.append(rrb.Spatial3DView(origin=f"{root}/world", name="end effector"))
-        shares.append(4)
+        shares.append(3)
     if columns.gripper_scalars:
         right_views.append(rrb.TimeSeriesView(origin=f"{root}/gripper", name="gripper"))
-        shares.append(1.5)
+        shares.append(1.2)
     right_views.append(rrb.StateTimelineView(origin=root, contents=[f"{root}/subtask", f"{root}/subtask_kind"],
                                              name="subtasks"))
-    shares.append(1)
+    shares.append(1.2)
     right = rrb.Vertical(*right_views, row_shares=shares)
     return rrb.Horizontal(left, right, column_shares=[1, 1], name=f"episode {index}")
 
@@ -49,7 +49,7 @@ def view_blueprint(indices: list[int], columns: ViewColumns) -> rrb.Blueprint:
         tabs,
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
-        rrb.TimePanel(state="expanded", timeline=TIMELINE),
+        rrb.TimePanel(state="collapsed", timeline=TIMELINE),
         auto_layout=False,
         auto_views=False,
     )
