@@ -41,10 +41,14 @@ def sources_with_samples() -> list[str]:
 
 @pytest.fixture(scope="module", params=sources_with_samples())
 def sample_dataset(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The source's bundled samples annotated with its own command and defaults (one dataset;
+    a source whose samples make several, e.g. one per input format, gives the first)."""
     out = tmp_path_factory.mktemp(f"view_{request.param}") / "ds"
     result = invoke(request.param, "--out", out, "--quiet", "--workers", "1")
-    assert result.exit_code == 0, result.output
-    return out
+    assert result.exit_code in (0, 3), result.output  # 3: the samples include rejected episodes
+    datasets = sorted(p.parent.parent for p in out.rglob("meta/info.json"))
+    assert datasets, f"annotate {request.param} wrote no dataset under {out}"
+    return datasets[0]
 
 
 def per_frame(contents: RrdContents, entity: str, component: str) -> dict[int, Any]:
@@ -108,7 +112,7 @@ def test_saved_episodes_read_back_frame_by_frame(sample_dataset: Path, tmp_path:
                 np.testing.assert_allclose(origins[f], [state[f, xyz]], atol=1e-6)
 
         # gripper / suction state entries as scalars
-        gripper = [name for name in names if "vacuum" in name or "gripper" in name]
+        gripper = [name for name in names if any(w in name for w in ("vacuum", "gripper", "suction"))]
         assert gripper
         for name in gripper:
             values = per_frame(contents, f"{root}/gripper/{name}", "Scalars:scalars")
@@ -215,6 +219,7 @@ def write_libero_like(root: Path) -> list[list[dict[str, Any]]]:
                 "visible_objects": [{"name": n, "bbox": list(b)} for n, b in boxes],
                 "gripper_pixel": list(pixel) if pixel is not None else None,
                 "plan": f"1. step of task {e}", "subtask_reasoning": f"because {subtask}",
+                "gripper_closed": t % 2 == 1,
             }
             ep_rows.append(row)
             index += 1
@@ -228,6 +233,7 @@ def write_libero_like(root: Path) -> list[list[dict[str, Any]]]:
         ("subtask_index", pa.int32()), ("subtask_kind", pa.string()), ("moving", pa.bool_()),
         ("move", pa.string()), ("motion", pa.list_(pa.float32(), 3)), ("visible_objects", BOXES_TYPE),
         ("gripper_pixel", pa.list_(pa.int32(), 2)), ("plan", pa.string()), ("subtask_reasoning", pa.string()),
+        ("gripper_closed", pa.bool_()),
     ])
     data = root / "data" / "chunk-000" / "file-000.parquet"
     data.parent.mkdir(parents=True)
@@ -271,6 +277,8 @@ def test_libero_like_boxes_gripper_pixel_and_plan(tmp_path: Path) -> None:
         np.testing.assert_allclose([ee[t] for t in range(n)], [r["observation.state"][1:4] for r in rows], atol=1e-6)
         grip = per_frame(contents, f"{root}/gripper/gripper_qpos", "Scalars:scalars")
         assert [grip[t] for t in range(n)] == pytest.approx([r["observation.state"][0] for r in rows])
+        closed = per_frame(contents, f"{root}/gripper/gripper_closed", "Scalars:scalars")
+        assert [closed[t] for t in range(n)] == [float(r["gripper_closed"]) for r in rows]
 
         thoughts = per_frame(contents, f"{root}/thought", "TextDocument:text")
         assert [thoughts[t] for t in range(n)] == [r["thought"] or NO_THOUGHT for r in rows]
@@ -296,7 +304,9 @@ def test_dataset_without_images_or_state_names_still_shows_labels(tmp_path: Path
     ee = per_frame(contents, "episode/1/world/ee", "Points3D:positions")
     state = table.filter(pa.compute.equal(table.column("episode_index"), 1)).column("observation.state").to_pylist()
     np.testing.assert_allclose([ee[t] for t in range(3)], [s[:3] for s in state], atol=1e-6)  # the first three
-    assert not any(e.startswith("episode/1/camera") or e.startswith("episode/1/gripper") for e in contents.entities)
+    assert not any(e.startswith("episode/1/camera") for e in contents.entities)
+    # no state names, so no gripper state entries: only the gripper column
+    assert {e for e in contents.entities if e.startswith("episode/1/gripper")} == {"episode/1/gripper/gripper_closed"}
     assert "2D" not in {v.class_identifier for v in contents.views}
     assert per_frame(contents, "episode/1/thought", "TextDocument:text")[0] == NO_THOUGHT
 

@@ -43,6 +43,10 @@ def view(
 ) -> None:
     """Show episodes with their labels in Rerun: camera with boxes, end-effector path and motion arrow,
     gripper state, subtask tracks, thought and task prompt per frame."""
+    try:
+        import rerun  # noqa: F401  (the viewer extra)
+    except ImportError:
+        fail("the Rerun SDK is not installed; install the viewer extra: pip install 'hyt-annotate[viz]'")
     from annotate.viz.dataset import ViewError
     from annotate.viz.offline import RerunUnavailable
     from annotate.viz.session import plan_view
@@ -76,7 +80,7 @@ def _save(plan: "ViewPlan", path: Path) -> None:
     start = time.perf_counter()
     logged = save_rrd(plan, path)
     elapsed = time.perf_counter() - start
-    contents = read_rrd(path)
+    contents = read_rrd(path, keep=lambda entity: entity.endswith("/thought"))
     for ep in logged:
         thought = contents.entities.get(f"episode/{ep.index}/thought")
         frames = len(thought.temporal_frames()) if thought else 0

@@ -24,15 +24,15 @@ def episode_layout(index: int, columns: ViewColumns) -> rrb.Container:
     ]
     if columns.camera is not None:
         left = rrb.Vertical(rrb.Spatial2DView(origin=f"{root}/camera", name="camera"), *texts,
-                            row_shares=[4, 1, 1, 2])
+                            row_shares=[3, 1.5, 0.8, 1.7])
     else:
-        left = rrb.Vertical(*texts, row_shares=[1, 1, 2])
+        left = rrb.Vertical(*texts, row_shares=[2, 1, 2])
     right_views: list[rrb.View] = []
     shares: list[float] = []
     if columns.ee_xyz is not None:
         right_views.append(rrb.Spatial3DView(origin=f"{root}/world", name="end effector"))
         shares.append(3)
-    if columns.gripper_scalars:
+    if columns.gripper_scalars or columns.gripper_columns:
         right_views.append(rrb.TimeSeriesView(origin=f"{root}/gripper", name="gripper"))
         shares.append(1.2)
     right_views.append(rrb.StateTimelineView(origin=root, contents=[f"{root}/subtask", f"{root}/subtask_kind"],

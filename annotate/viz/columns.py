@@ -30,6 +30,7 @@ class ViewColumns:
     gripper_pixel: str | None  # [u, v] pixels of images[0]
     ee_xyz: tuple[int, int, int] | None  # indices of x, y, z in observation.state
     gripper_scalars: tuple[tuple[str, int], ...]  # (state entry name, index) of gripper / suction state
+    gripper_columns: tuple[str, ...]  # scalar columns about the gripper (teleop: gripper_closed)
     texts: tuple[str, ...]  # string columns listed per frame in the labels document
     has_motion: bool  # a float[3] `motion` column: the displacement to the subtask's end
     has_timestamp: bool
@@ -56,13 +57,14 @@ def view_columns(dataset: ViewDataset) -> ViewColumns:
         ee_xyz: tuple[int, int, int] | None = (lower.index("x"), lower.index("y"), lower.index("z"))
     else:
         ee_xyz = (0, 1, 2) if state_dim >= 3 else None
-    gripper = tuple((n, i) for i, n in enumerate(names) if any(w in n.lower() for w in _GRIPPER_WORDS))
+    gripper = tuple((n, i) for i, n in enumerate(names) if _about_gripper(n))
+    gripper_columns = tuple(f.name for f in schema if _about_gripper(f.name) and _is_scalar(f.type))
 
     texts = tuple(f.name for f in schema if pa.types.is_string(f.type) and f.name not in _OWN_PANEL_TEXT)
     motion = schema.field("motion") if "motion" in schema.names else None
     return ViewColumns(
         images=tuple(images), boxes=boxes, gripper_pixel=gripper_pixel, ee_xyz=ee_xyz,
-        gripper_scalars=gripper, texts=texts,
+        gripper_scalars=gripper, gripper_columns=gripper_columns, texts=texts,
         has_motion=motion is not None and _is_vector(motion.type, 3),
         has_timestamp="timestamp" in schema.names,
     )
@@ -80,6 +82,14 @@ def is_boxes_type(t: pa.DataType) -> bool:
     item = t.value_type
     names = {f.name for f in item}
     return {"name", "bbox"} <= names and _is_vector(item.field("bbox").type, 4)
+
+
+def _about_gripper(name: str) -> bool:
+    return any(word in name.lower() for word in _GRIPPER_WORDS)
+
+
+def _is_scalar(t: pa.DataType) -> bool:
+    return pa.types.is_boolean(t) or pa.types.is_integer(t) or pa.types.is_floating(t)
 
 
 def _is_vector(t: pa.DataType, size: int) -> bool:

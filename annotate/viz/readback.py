@@ -7,6 +7,7 @@ written), and the tests use it to check entities, frame counts and thought texts
 from __future__ import annotations
 
 from collections import defaultdict
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -51,13 +52,14 @@ class RrdContents:
     tab_names: list[str]
 
 
-def read_rrd(path: str | Path) -> RrdContents:
+def read_rrd(path: str | Path, keep: Callable[[str], bool] | None = None) -> RrdContents:
+    """Every entity of the file's first recording (or those `keep` accepts), and its blueprint."""
     reader = RrdReader(str(path))
     rows: dict[str, list[tuple[int | None, dict[str, Any]]]] = defaultdict(list)
     for chunk in reader.stream().to_chunks():
         entity = chunk.entity_path
-        if entity.startswith("/__"):
-            continue  # recording properties
+        if entity.startswith("/__") or (keep is not None and not keep(entity.lstrip("/"))):
+            continue  # recording properties, or not asked for
         batch = chunk.to_record_batch()
         names = [n for n in batch.schema.names if ":" in n]
         frames = batch.column(TIMELINE).to_pylist() if TIMELINE in batch.schema.names else [None] * batch.num_rows

@@ -11,7 +11,7 @@ which is what the tests count. Entity paths, all under `episode/<index>/`:
     world/path              the end-effector path, one strip per subtask (static)
     world/ee                the current end-effector point
     world/motion            arrow from the EE along `motion`, toward the subtask's end
-    gripper/<state entry>   gripper / suction state as scalars
+    gripper/<name>          gripper / suction state as scalars (state entries and columns)
     subtask, subtask_kind   the subtasks as segment tracks (StateChange at each boundary)
     thought                 the thought HyT trains on, per frame
     task                    the task prompt, per frame
@@ -38,6 +38,9 @@ PALETTE = (
     (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207),
 )
 MOTION_COLOR = (255, 140, 0)
+# Negative radii are UI points: the same size on screen whatever the scene's scale (a 32 px
+# LIBERO crop or a 2 m workspace).
+EE_RADIUS, PATH_RADIUS, PIXEL_RADIUS = -6.0, -1.5, -5.0
 GRIPPER_PIXEL_COLOR = (255, 0, 255)
 
 
@@ -103,9 +106,9 @@ def log_episode(rec: rr.RecordingStream, table: pa.Table, meta: EpisodeMeta, col
         rec.log(f"{root}/world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         strips = [ee[start:min(stop + 1, n)] for start, stop, _ in segments]
         rec.log(f"{root}/world/path", rr.LineStrips3D(strips, colors=[_color(k) for k in range(len(strips))],
-                                                      radii=0.002), static=True)
+                                                      radii=PATH_RADIUS), static=True)
         logged.append(f"{root}/world/path")
-        send("world/ee", rr.Points3D.columns(positions=ee, colors=[_color(k) for k in segment_of], radii=[0.008] * n))
+        send("world/ee", rr.Points3D.columns(positions=ee, colors=[_color(k) for k in segment_of], radii=[EE_RADIUS] * n))
         if columns.has_motion:
             motion, valid = _vectors(table, "motion")
             rows = np.flatnonzero(valid)
@@ -118,6 +121,9 @@ def log_episode(rec: rr.RecordingStream, table: pa.Table, meta: EpisodeMeta, col
     # --- gripper / suction state
     for name, i in columns.gripper_scalars:
         send(f"gripper/{rr.escape_entity_path_part(name)}", rr.Scalars.columns(scalars=state[:, i].astype(np.float64)))
+    for name in columns.gripper_columns:
+        values = table.column(name).combine_chunks().cast(pa.float64()).fill_null(np.nan).to_numpy(zero_copy_only=False)
+        send(f"gripper/{rr.escape_entity_path_part(name)}", rr.Scalars.columns(scalars=values))
 
     # --- cameras, with boxes and the gripper pixel on the first one
     for k, image in enumerate(columns.images):
@@ -136,7 +142,7 @@ def log_episode(rec: rr.RecordingStream, table: pa.Table, meta: EpisodeMeta, col
             rows = np.flatnonzero(valid)
             send("camera/gripper", rr.Points2D.columns(positions=pixel[rows].astype(np.float32),
                                                        colors=[GRIPPER_PIXEL_COLOR] * len(rows),
-                                                       radii=[4.0] * len(rows)).partition(valid.astype(np.int32)))
+                                                       radii=[PIXEL_RADIUS] * len(rows)).partition(valid.astype(np.int32)))
     return LoggedEpisode(index=meta.index, frames=n, entities=tuple(logged))
 
 
