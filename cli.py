@@ -19,6 +19,7 @@ from annotate.commands.clevrskills import clevrskills_app
 from annotate.commands.teleop import teleop_app
 from annotate.commands.hyt import hyt_app
 from annotate.commands.validate import validate
+from annotate.commands.view import VIEW_EPILOG, view
 
 app = typer.Typer(
     name="annotate",
@@ -38,6 +39,7 @@ app.add_typer(clevrskills_app, name="clevrskills")
 app.add_typer(teleop_app, name="teleop")
 app.add_typer(hyt_app, name="hyt")
 app.command(epilog="Example:\n\n  annotate validate runs/cs3000")(validate)
+app.command(epilog=VIEW_EPILOG)(view)
 
 
 @app.callback(invoke_without_command=True)
