@@ -1,0 +1,1 @@
+"""Simulators the toolkit drives itself: demo generation (ManiSkill3 / SAPIEN) and replay."""

@@ -1,0 +1,161 @@
+"""What the oracle, the suction cup and the success checks read from the simulator, as numpy.
+
+ManiSkill hands out batched torch tensors; the oracle reasons about one scene in metres, so this
+facade converts once per query and names things the way the solvers speak: the tool tip pose,
+an object's pose, bottom and top heights, and the contact impulses of the last physics substep
+(one pass over SAPIEN's contact list per control step, shared by every check of that step).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import sapien
+
+from annotate.sim.maniskill.scene import HytClevrSkillsEnv
+from annotate.sim.maniskill.shapes import SHAPES, Shape
+
+GRAVITY = 9.81
+
+
+def quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a unit quaternion [w, x, y, z]."""
+    w, x, y, z = q
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def rotvec_between(q_from: np.ndarray, q_to: np.ndarray) -> np.ndarray:
+    """Axis-angle vector r, in q_from's own frame, with q_to = q_from * exp(r)."""
+    w0, v0 = q_from[0], -np.asarray(q_from[1:])  # conjugate of q_from
+    w1, v1 = q_to[0], np.asarray(q_to[1:])
+    w = w0 * w1 - v0 @ v1
+    v = w0 * v1 + w1 * v0 + np.cross(v0, v1)
+    if w < 0:  # the short way round
+        w, v = -w, -v
+    s = np.linalg.norm(v)
+    if s < 1e-12:
+        return np.zeros(3)
+    return v / s * 2 * np.arctan2(s, w)
+
+
+def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    w0, x0, y0, z0 = a
+    w1, x1, y1, z1 = b
+    return np.array([
+        w0 * w1 - x0 * x1 - y0 * y1 - z0 * z1,
+        w0 * x1 + x0 * w1 + y0 * z1 - z0 * y1,
+        w0 * y1 - x0 * z1 + y0 * w1 + z0 * x1,
+        w0 * z1 + x0 * y1 - y0 * x1 + z0 * w1,
+    ])
+
+
+@dataclass
+class Contacts:
+    """Total contact impulse per pair of bodies in the last substep, keyed by entity ids."""
+
+    impulse: dict[tuple[int, int], float]
+    dt: float
+
+    def between(self, a: sapien.Entity, b: sapien.Entity) -> float:
+        key = (a.per_scene_id, b.per_scene_id) if a.per_scene_id < b.per_scene_id else (b.per_scene_id, a.per_scene_id)
+        return self.impulse.get(key, 0.0)
+
+    def force(self, a: sapien.Entity, b: sapien.Entity) -> float:
+        return self.between(a, b) / self.dt
+
+
+class World:
+    """The env's state in metres and quaternions [w, x, y, z], world frame."""
+
+    def __init__(self, env: HytClevrSkillsEnv) -> None:
+        self.env = env
+        plan = env.plan
+        assert plan is not None
+        self.plan = plan
+        self.shapes: list[Shape] = [SHAPES[o.shape] for o in plan.objects]
+        self.entities: list[sapien.Entity] = [a._objs[0] for a in env.objects]
+        self.bodies = [e.find_component_by_type(sapien.physx.PhysxRigidDynamicComponent) for e in self.entities]
+        self.table_entity: sapien.Entity = env.table._objs[0]
+        self.tool_entity: sapien.Entity = env.agent.robot.links_map["panda_hand"]._objs[0].entity
+        self.tcp_link = env.agent.tcp._objs[0]
+        self.sub_scene: sapien.Scene = env.scene.sub_scenes[0]
+        self.dt = 1.0 / env.sim_freq
+        self.control_freq = float(env.control_freq)
+        self._contacts: Contacts | None = None
+        self._previous: list[np.ndarray] | None = None  # object positions one control step ago
+
+    # --------------------------------------------------------------------- the robot
+    def ee_pose(self) -> np.ndarray:
+        """[x, y, z, qw, qx, qy, qz] of the tool tip (ManiSkill's panda_hand_tcp)."""
+        pose = self.tcp_link.entity_pose
+        return np.concatenate([pose.p, pose.q]).astype(np.float64)
+
+    def ee_velocity(self) -> np.ndarray:
+        return np.concatenate([self.tcp_link.linear_velocity, self.tcp_link.angular_velocity]).astype(np.float64)
+
+    # --------------------------------------------------------------------- the objects
+    def pose(self, k: int) -> np.ndarray:
+        p = self.entities[k].pose
+        return np.concatenate([p.p, p.q]).astype(np.float64)
+
+    def pos(self, k: int) -> np.ndarray:
+        return np.asarray(self.entities[k].pose.p, dtype=np.float64)
+
+    def top_z(self, k: int) -> float:
+        """Height of the object's upper face (primitives stay upright; a tilt only lowers it)."""
+        return float(self.pos(k)[2] + self.shapes[k].half_height)
+
+    def bottom_z(self, k: int) -> float:
+        return float(self.pos(k)[2] - self.shapes[k].half_height)
+
+    def velocity(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        b = self.bodies[k]
+        return np.asarray(b.linear_velocity, dtype=np.float64), np.asarray(b.angular_velocity, dtype=np.float64)
+
+    def mass(self, k: int) -> float:
+        return float(self.bodies[k].mass)
+
+    def actor_state(self, k: int) -> np.ndarray:
+        """ClevrSkills' 13 numbers per actor: pos, quat [w, x, y, z], linear and angular velocity."""
+        lin, ang = self.velocity(k)
+        return np.concatenate([self.pose(k), lin, ang])
+
+    def is_static(self, k: int, lin: float = 5e-3, ang: float = 0.1) -> bool:
+        """Still over the last control step: its mean speed (displacement / step) and spin are small.
+
+        A resting stack's instantaneous velocities jitter by several mm/s under PhysX's solver,
+        while the bodies do not go anywhere; the displacement over a control step does not.
+        """
+        _, w = self.velocity(k)
+        moved = np.linalg.norm(self.pos(k) - self._previous[k]) if self._previous is not None else 0.0
+        return bool(moved * self.control_freq <= lin and np.linalg.norm(w) <= ang)
+
+    def tilt(self, k: int) -> float:
+        """Angle between the object's up axis and the world's, radians."""
+        return float(np.arccos(np.clip(quat_to_matrix(self.pose(k)[3:])[2, 2], -1.0, 1.0)))
+
+    # --------------------------------------------------------------------- contacts
+    def contacts(self) -> Contacts:
+        """Contact impulses of the last substep; cached until refresh() after the next step."""
+        if self._contacts is None:
+            totals: dict[tuple[int, int], float] = {}
+            for c in self.sub_scene.get_contacts():
+                a, b = c.bodies[0].entity.per_scene_id, c.bodies[1].entity.per_scene_id
+                key = (a, b) if a < b else (b, a)
+                imp = float(np.linalg.norm(np.sum([p.impulse for p in c.points], axis=0))) if c.points else 0.0
+                totals[key] = totals.get(key, 0.0) + imp
+            self._contacts = Contacts(totals, self.dt)
+        return self._contacts
+
+    def remember(self) -> None:
+        """Note where the objects are before a control step (call before every env.step)."""
+        self._previous = [self.pos(k) for k in range(len(self.entities))]
+
+    def refresh(self) -> None:
+        """Forget cached contacts (call after every env.step)."""
+        self._contacts = None
