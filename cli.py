@@ -16,6 +16,7 @@ import typer
 
 from annotate import __version__
 from annotate.commands.clevrskills import clevrskills_app
+from annotate.commands.clevrskills_generate import EPILOG as GENERATE_EPILOG, generate
 from annotate.commands.validate import validate
 
 app = typer.Typer(
@@ -32,6 +33,7 @@ app = typer.Typer(
         "Exit status: 0 all annotated / valid, 3 some episodes rejected, 2 usage error, 1 invalid dataset."
     ),
 )
+clevrskills_app.command("generate", epilog=GENERATE_EPILOG)(generate)
 app.add_typer(clevrskills_app, name="clevrskills")
 app.command(epilog="Example:\n\n  annotate validate runs/cs3000")(validate)
 

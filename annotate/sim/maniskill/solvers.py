@@ -35,7 +35,7 @@ from annotate.sim.maniskill.world import World, quat_multiply, quat_to_matrix, r
 
 VACUUM_ON, VACUUM_OFF = 1.0, -1.0
 TOOL_DOWN = np.array([0.0, 1.0, 0.0, 0.0])  # tool z pointing at the table ([w, x, y, z])
-MAX_STEP = 0.025  # metres of commanded tool motion per control step (0.5 m/s at 20 Hz)
+MAX_STEP = 0.035  # metres of commanded tool motion per control step (the PD arm follows at about half)
 SLOW_STEP = 0.008  # near contact: descending onto an object or a support
 LIFT = 0.03  # ClevrSkills' PickMove3dPlaceSolver default: lift and hover height
 ABOVE = 0.03  # "above the object": the tip this far over its top face
@@ -167,13 +167,12 @@ class Move3dSolver(AbstractSolver):
             return [self.target]
         others = [k for k in range(len(w.entities)) if k != cup.held]
         hang = 0.0 if cup.held is None else ee[2] - w.bottom_z(cup.held)  # tip to the held object's bottom
-        cruise = max([w.top_z(k) for k in others] + [0.0]) + hang + CLEARANCE
-        cruise = max(cruise, ee[2], self.target[2])
+        clear = max([w.top_z(k) for k in others] + [0.0]) + hang + CLEARANCE
         path = []
-        if ee[2] < cruise - WAYPOINT:
-            path.append(np.array([ee[0], ee[1], cruise]))
-        if self.target[2] < cruise - WAYPOINT:
-            path.append(np.array([self.target[0], self.target[1], cruise]))
+        if ee[2] < clear - WAYPOINT:  # rise first; from higher up a straight line down to `clear` is safe
+            path.append(np.array([ee[0], ee[1], clear]))
+        if self.target[2] < clear - WAYPOINT:
+            path.append(np.array([self.target[0], self.target[1], clear]))
         return path + [self.target]
 
     def step(self) -> np.ndarray:

@@ -87,7 +87,7 @@ class World:
         self.dt = 1.0 / env.sim_freq
         self.control_freq = float(env.control_freq)
         self._contacts: Contacts | None = None
-        self._previous: list[np.ndarray] | None = None  # object positions one control step ago
+        self._previous: list[np.ndarray] | None = None  # object poses one control step ago
 
     # --------------------------------------------------------------------- the robot
     def ee_pose(self) -> np.ndarray:
@@ -126,14 +126,19 @@ class World:
         return np.concatenate([self.pose(k), lin, ang])
 
     def is_static(self, k: int, lin: float = 5e-3, ang: float = 0.1) -> bool:
-        """Still over the last control step: its mean speed (displacement / step) and spin are small.
+        """Still over the last control step: mean speed and turn rate (displacement / step) small.
 
-        A resting stack's instantaneous velocities jitter by several mm/s under PhysX's solver,
-        while the bodies do not go anywhere; the displacement over a control step does not.
+        A resting stack's instantaneous velocities jitter by centimetres per second and tenths of
+        a radian per second under PhysX's solver while the bodies go nowhere; displacements over
+        a control step do not jitter. Before the first step an object counts as still.
         """
-        _, w = self.velocity(k)
-        moved = np.linalg.norm(self.pos(k) - self._previous[k]) if self._previous is not None else 0.0
-        return bool(moved * self.control_freq <= lin and np.linalg.norm(w) <= ang)
+        if self._previous is None:
+            return True
+        now = self.pose(k)
+        before = self._previous[k]
+        moved = float(np.linalg.norm(now[:3] - before[:3]))
+        turned = float(np.linalg.norm(rotvec_between(before[3:], now[3:])))
+        return moved * self.control_freq <= lin and turned * self.control_freq <= ang
 
     def tilt(self, k: int) -> float:
         """Angle between the object's up axis and the world's, radians."""
@@ -154,7 +159,7 @@ class World:
 
     def remember(self) -> None:
         """Note where the objects are before a control step (call before every env.step)."""
-        self._previous = [self.pos(k) for k in range(len(self.entities))]
+        self._previous = [self.pose(k) for k in range(len(self.entities))]
 
     def refresh(self) -> None:
         """Forget cached contacts (call after every env.step)."""

@@ -1,0 +1,126 @@
+"""`annotate clevrskills generate`: ClevrSkills-style demos from our oracle on ManiSkill3 / SAPIEN."""
+
+from __future__ import annotations
+
+import shlex
+import sys
+from enum import Enum
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from annotate.commands.common import console, default_workers, fail
+
+
+class Task(str, Enum):
+    place_next_to = "place-next-to"
+    place_on_top = "place-on-top"
+    stack_tower = "stack-tower"
+
+
+class Composition(str, Enum):
+    hyt = "hyt"
+
+
+EPILOG = (
+    "Examples:\n\n"
+    "  annotate clevrskills generate --task place-on-top --objects 3 --demos 100 --out demos/ --workers 2\n\n"
+    "  annotate clevrskills generate --composition hyt --demos 1000 --out demos/   # per task group 250/500/250 with 2/3/4 objects\n\n"
+    "  annotate clevrskills generate --task stack-tower --objects 4 --demos 20 --no-images --out demos_state/\n\n"
+    "  annotate clevrskills --input demos/ --demos 300                       # then annotate them\n\n"
+    "Demos land in OUT/<task folder>/traj_<seed>/ in ClevrSkills' own layout (e.g. place_on_top_3obj/traj_7).\n"
+    "Seeds --seed, --seed+1, ... are tried per task and object count; the first --demos that succeed in the\n"
+    "simulator are kept, failed seeds are counted and never written, so the same command gives the same demos\n"
+    "for any --workers. Rerunning an interrupted command keeps what it finished. Runs offline on the CPU\n"
+    "(software Vulkan, see scripts/setup.sh) or on a GPU."
+)
+
+
+def generate(
+    out: Annotated[Path, typer.Option("--out", "-o", help="Folder the demos are written to (created).")],
+    task: Annotated[Optional[Task], typer.Option(help="One task group (with --objects). Either this or --composition.")] = None,
+    objects: Annotated[int, typer.Option(help="Objects in the scene for --task (2-4 as in HyT; up to 8).")] = 3,
+    composition: Annotated[Optional[Composition], typer.Option(help="hyt: all three task groups, --demos each, split 25% / 50% / 25% over 2 / 3 / 4 objects.")] = None,
+    demos: Annotated[int, typer.Option(help="Successful demos wanted: for --task in total, for --composition per task group.")] = 10,
+    seed: Annotated[int, typer.Option(help="First episode seed; episode i of a task and object count uses seed + i.")] = 0,
+    workers: Annotated[int, typer.Option(help="Simulator processes (the demos are identical for any number).")] = default_workers(),
+    images: Annotated[bool, typer.Option("--images/--no-images", help="Render base and hand camera rgb.mp4; --no-images records state only (much faster).")] = True,
+    image_size: Annotated[int, typer.Option(help="Camera resolution, pixels (ClevrSkills: 256).")] = 256,
+    start_held: Annotated[bool, typer.Option(help="The first object to move starts in the suction cup ('Place ...'; the oracle skips moving to it and picking it).")] = False,
+    overwrite: Annotated[bool, typer.Option(help="Replace demos generated earlier into --out by another command.")] = False,
+    quiet: Annotated[bool, typer.Option(help="No progress bar.")] = False,
+) -> None:
+    """Generate ClevrSkills-style demos (oracle traces, suction, success checked in physics) on ManiSkill3."""
+    from annotate.sim.generate import Cell, GenerateOptions, GenerateUsageError, hyt_composition, run_generate
+
+    if (task is None) == (composition is None):
+        fail("give exactly one of --task (with --objects) or --composition hyt")
+    if demos < 1:
+        fail("--demos must be at least 1")
+    if not 2 <= objects <= 8:
+        fail("--objects must be between 2 and 8 (HyT used 2, 3 and 4)")
+    if image_size < 16:
+        fail("--image-size must be at least 16")
+    if workers < 1:
+        fail("--workers must be at least 1")
+    cells = hyt_composition(demos) if composition is not None else [Cell(task.value, objects, demos)]  # type: ignore[union-attr]
+    options = GenerateOptions(seed=seed, images=images, image_size=image_size, start_held=start_held)
+    command = shlex.join(["annotate", *sys.argv[1:]])
+    from annotate.sim.vulkan import VulkanNotFound
+
+    try:
+        summary = _run_with_progress(cells, out.resolve(), options, workers, overwrite, command, quiet, run_generate)
+    except GenerateUsageError as exc:
+        fail(str(exc))
+    except VulkanNotFound as exc:
+        fail(str(exc))
+    except ImportError as exc:
+        fail(f"{exc}; install the simulator with: pip install 'hyt-annotate[maniskill]' (torch==2.13.0 first, see scripts/setup.sh)")
+    print_generate_summary(summary)
+    raise typer.Exit(0 if summary.complete else 3)
+
+
+def _run_with_progress(cells, out, options, workers, overwrite, command, quiet, run_generate):  # type: ignore[no-untyped-def]
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+    import time
+
+    wanted = sum(c.demos for c in cells)
+    columns = [TextColumn("[bold]generate"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[rate]} demos/s"),
+               TextColumn("failed {task.fields[failed]}"), TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn()]
+    start = time.perf_counter()
+    with Progress(*columns, console=console, disable=quiet) as bar:
+        task = bar.add_task("generate", total=wanted, rate="-", failed=0)
+
+        def progress(written: int, total: int, failures: int) -> None:
+            rate = written / max(time.perf_counter() - start, 1e-9)
+            bar.update(task, completed=written, rate=f"{rate:.2f}", failed=failures)
+
+        return run_generate(cells, out, options, workers=workers, overwrite=overwrite, command=command, progress=progress)
+
+
+def print_generate_summary(summary) -> None:  # type: ignore[no-untyped-def]
+    """Counts per task and object count, success rates, throughput and time per simulated step."""
+    from rich.table import Table
+
+    t = Table(title=f"generate -> {summary.out}")
+    for col in ("task", "objects", "written", "wanted", "attempts", "failed", "success rate", "steps/demo", "placement error"):
+        t.add_column(col, justify="right" if col not in ("task",) else "left")
+    for c in summary.cells:
+        rate = (c["attempts"] - c["failures"]) / c["attempts"] if c["attempts"] else 0.0
+        err = f"{c['placement_error_cm']:.2f} cm" if c["placement_error_cm"] is not None else "-"
+        t.add_row(c["task"], str(c["num_objects"]), str(c["written"]), str(c["wanted"]), str(c["attempts"]),
+                  str(c["failures"]), f"{rate:.0%}", f"{c['steps_per_demo']:.0f}", err)
+    console.print(t)
+    kind = "rendered" if summary.images else "state-only"
+    console.print(f"written {summary.written}/{summary.wanted} demos ({summary.kept} kept from an earlier run), "
+                  f"{summary.failures} failed seeds, {summary.elapsed_s:.1f} s: {summary.demos_per_s:.2f} demos/s, "
+                  f"{summary.seconds_per_step * 1000:.1f} ms per {kind} step")
+    for r in summary.failure_reasons[:10]:
+        console.print(f"  [yellow]failed[/] {r['task']} {r['num_objects']} objects, seed {r['seed']}: {r['reason']}")
+    if len(summary.failure_reasons) > 10:
+        console.print(f"  ... and {len(summary.failure_reasons) - 10} more (all in {summary.out}/generate.json)")
+    if not summary.complete:
+        console.print("[red]fewer demos than asked for[/]: some seeds kept failing; try another --seed or see generate.json")
+    else:
+        console.print(f"next: annotate clevrskills --input {summary.out} --out annotations/generated")
