@@ -48,6 +48,7 @@ def generate(
     images: Annotated[bool, typer.Option("--images/--no-images", help="Render base and hand camera rgb.mp4; --no-images records state only (much faster).")] = True,
     image_size: Annotated[int, typer.Option(help="Camera resolution, pixels (ClevrSkills: 256).")] = 256,
     start_held: Annotated[bool, typer.Option(help="The first object to move starts in the suction cup ('Place ...'; the oracle skips moving to it and picking it).")] = False,
+    max_steps: Annotated[Optional[int], typer.Option(help="Give up on an episode after this many control steps (default: 60 + 160 per pick-and-place).")] = None,
     overwrite: Annotated[bool, typer.Option(help="Replace demos generated earlier into --out by another command.")] = False,
     quiet: Annotated[bool, typer.Option(help="No progress bar.")] = False,
 ) -> None:
@@ -65,7 +66,9 @@ def generate(
     if workers < 1:
         fail("--workers must be at least 1")
     cells = hyt_composition(demos) if composition is not None else [Cell(task.value, objects, demos)]  # type: ignore[union-attr]
-    options = GenerateOptions(seed=seed, images=images, image_size=image_size, start_held=start_held)
+    if max_steps is not None and max_steps < 1:
+        fail("--max-steps must be at least 1")
+    options = GenerateOptions(seed=seed, images=images, image_size=image_size, start_held=start_held, max_steps=max_steps)
     command = shlex.join(["annotate", *sys.argv[1:]])
     from annotate.sim.vulkan import VulkanNotFound
 
@@ -103,13 +106,13 @@ def print_generate_summary(summary) -> None:  # type: ignore[no-untyped-def]
     """Counts per task and object count, success rates, throughput and time per simulated step."""
     from rich.table import Table
 
-    t = Table(title=f"generate -> {summary.out}")
-    for col in ("task", "objects", "written", "wanted", "attempts", "failed", "success rate", "steps/demo", "placement error"):
-        t.add_column(col, justify="right" if col not in ("task",) else "left")
+    t = Table(title=f"generate -> {summary.out}", box=None)
+    for col in ("task", "objs", "written", "tried", "failed", "success", "steps", "error cm"):
+        t.add_column(col, justify="left" if col == "task" else "right", no_wrap=True)
     for c in summary.cells:
         rate = (c["attempts"] - c["failures"]) / c["attempts"] if c["attempts"] else 0.0
-        err = f"{c['placement_error_cm']:.2f} cm" if c["placement_error_cm"] is not None else "-"
-        t.add_row(c["task"], str(c["num_objects"]), str(c["written"]), str(c["wanted"]), str(c["attempts"]),
+        err = f"{c['placement_error_cm']:.2f}" if c["placement_error_cm"] is not None else "-"
+        t.add_row(c["task"], str(c["num_objects"]), f"{c['written']}/{c['wanted']}", str(c["attempts"]),
                   str(c["failures"]), f"{rate:.0%}", f"{c['steps_per_demo']:.0f}", err)
     console.print(t)
     kind = "rendered" if summary.images else "state-only"

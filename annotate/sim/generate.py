@@ -48,12 +48,13 @@ class GenerateOptions:
     images: bool = True
     image_size: int = 256
     start_held: bool = False
+    max_steps: int | None = None  # per episode; default: scaled with the task's pick-and-places
     max_attempts_factor: float = 3.0  # give up on a cell after this many attempts per wanted demo (+10)
 
     def identity(self) -> dict[str, Any]:
         """What makes two runs produce the same demos (written to generate.json and compared)."""
         return {"seed": self.seed, "images": self.images, "image_size": self.image_size,
-                "start_held": self.start_held, "tool": __version__}
+                "start_held": self.start_held, "max_steps": self.max_steps, "tool": __version__}
 
 
 @dataclass(frozen=True)
@@ -148,7 +149,8 @@ def _run_job(job: Job, staging: str) -> dict[str, Any]:
     start = time.perf_counter()
     try:
         plan = sample_plan(job.group, job.num_objects, job.seed, start_held=options.start_held)
-        out = run_episode(_WORKER["env"], plan, EpisodeConfig(images=options.images, image_size=options.image_size))
+        config = EpisodeConfig(images=options.images, image_size=options.image_size, max_steps=options.max_steps)
+        out = run_episode(_WORKER["env"], plan, config)
     except PlanError as exc:
         return record | {"status": "failed", "reason": f"layout: {exc}", "steps": 0, "seconds": time.perf_counter() - start}
     except Exception as exc:  # a simulator error costs this seed only; it is counted with its reason

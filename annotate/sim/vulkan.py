@@ -51,10 +51,10 @@ def lavapipe_dir() -> Path:
     return cache_dir() / "lavapipe"
 
 
-def gpu_icds(icd_dirs: tuple[str, ...] = ICD_DIRS) -> list[Path]:
+def gpu_icds(icd_dirs: tuple[str, ...] | None = None) -> list[Path]:
     """Driver manifests of GPU vendors installed on this machine, in a stable order."""
     found = []
-    for d in icd_dirs:
+    for d in icd_dirs or ICD_DIRS:
         p = Path(d)
         if p.is_dir():
             found += [f for f in sorted(p.glob("*.json")) if any(m in f.name.lower() for m in GPU_ICD_MARKERS)]

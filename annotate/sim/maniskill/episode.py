@@ -49,6 +49,9 @@ class EpisodeOutcome:
     reason: str = ""
     placement_error_cm: list[float] = field(default_factory=list)
     episode: NativeEpisode | None = None
+    # (start, stop, solver class) of each run of steps one solver instance acted in, from the
+    # oracle itself (not from the trace): what annotation must recover from the written trace
+    solver_runs: list[tuple[int, int, str]] = field(default_factory=list)
 
 
 def _start_held(world: World, cup: SuctionCup, k: int) -> None:
@@ -79,7 +82,8 @@ def run_episode(env: HytClevrSkillsEnv, plan: TaskPlan, config: EpisodeConfig) -
     rec.observe(obs)
     max_steps = config.max_steps or BASE_STEPS + STEPS_PER_GOAL * len(plan.goals)
     streak = 0
-    for _ in range(max_steps):
+    for t in range(max_steps):
+        ctx.step_index = t
         action = solver.step()
         rec.act(action, solver.chain(), solver.labels())
         cup.command(bool(action[6] > 0))
@@ -94,14 +98,16 @@ def run_episode(env: HytClevrSkillsEnv, plan: TaskPlan, config: EpisodeConfig) -
             break
     seconds = time.perf_counter() - start
     errors = checks.placement_errors_cm()
+    starts = [s for s, _ in ctx.emissions] + [rec.num_steps]
+    runs = [(a, b, cls) for (a, cls), b in zip(ctx.emissions, starts[1:])]
     if streak < SETTLE_STEPS:
         done = sum(checks.goal_done(i) for i in range(len(plan.goals)))
         reason = f"not solved within {max_steps} steps ({done}/{len(plan.goals)} sub-goals hold at the end)"
-        return EpisodeOutcome(plan, False, rec.num_steps, seconds, reason, errors)
+        return EpisodeOutcome(plan, False, rec.num_steps, seconds, reason, errors, solver_runs=runs)
     textures = {n: [o.color, [round(c, 4) for c in o.rgb]] for n, o in zip(names, plan.objects)}
     info = {"prompts": prompts, "textual_description": prompts[0], "textures": textures}
     ep_info = _ep_info(plan, config, rec.num_steps, errors)
-    return EpisodeOutcome(plan, True, rec.num_steps, seconds, "", errors, rec.episode(info, ep_info))
+    return EpisodeOutcome(plan, True, rec.num_steps, seconds, "", errors, rec.episode(info, ep_info), runs)
 
 
 def _ep_info(plan: TaskPlan, config: EpisodeConfig, steps: int, errors: list[float]) -> dict[str, Any]:

@@ -34,7 +34,7 @@ TABLE_CENTER_X = -0.2
 TABLE_RGB = (0.72, 0.62, 0.50)
 FRICTION = (0.9, 0.7)  # static, dynamic: primitives stay where they are put and stack
 SPAWN_LIFT = 1e-4  # objects start this far above the table (no initial interpenetration)
-BASE_CAMERA_EYE, BASE_CAMERA_TARGET = (0.38, 0.0, 0.42), (-0.16, 0.0, 0.02)
+BASE_CAMERA_EYE, BASE_CAMERA_TARGET = (0.30, 0.0, 0.50), (-0.14, 0.0, 0.0)
 HAND_CAMERA_EYE, HAND_CAMERA_TARGET = (0.06, 0.0, -0.12), (0.0, 0.0, 0.12)  # in the tool tip's frame (z = along the stick)
 
 
@@ -66,7 +66,7 @@ class HytClevrSkillsEnv(BaseEnv):
             return []
         size = self.camera_size
         base = CameraConfig("base_camera", sapien_utils.look_at(BASE_CAMERA_EYE, BASE_CAMERA_TARGET), size, size,
-                            np.deg2rad(62), 0.01, 10)
+                            np.deg2rad(58), 0.01, 10)
         hand = CameraConfig("hand_camera", sapien_utils.look_at(HAND_CAMERA_EYE, HAND_CAMERA_TARGET, up=(1, 0, 0)),
                             size, size, np.deg2rad(80), 0.01, 10, mount=self.agent.tcp)
         return [base, hand]

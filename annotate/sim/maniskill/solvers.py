@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import copy
 from abc import ABC, abstractmethod
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -61,6 +61,11 @@ class Ctx:
     ids: list[int]
     prompts: list[str]
     rng: np.random.Generator
+    step_index: int = 0
+    # The oracle's own account of who acted when: (first step, solver class) per run of actions
+    # emitted by one solver instance. Tests check that the trace's segmentation recovers it.
+    emissions: list[tuple[int, str]] = field(default_factory=list)
+    _last_emitter: object = None
 
     def actor(self, k: int | None) -> tuple[str, int] | None:
         """ClevrSkills' at_get_actor: (name, id)."""
@@ -124,6 +129,9 @@ class AbstractSolver(ABC):
 
     def emit(self, action: np.ndarray) -> np.ndarray:
         self.action_state["action_emitted"] = True
+        if self.ctx._last_emitter is not self:
+            self.ctx.emissions.append((self.ctx.step_index, type(self).__name__))
+            self.ctx._last_emitter = self
         return action
 
     def hold(self, vacuum: float) -> np.ndarray:

@@ -4,7 +4,8 @@ ManiSkill3 has no vacuum gripper. ClevrSkills' VacuumController grasps an object
 on and a cup touches it; here the same rule holds for the single cup at the tool tip: when the
 last action asked for suction and the tip rests on an object's top face (in contact, inside the
 face, within a few millimetres of its height), a drive joins tip and object with its linear
-limits at zero and its cone and twist limits at zero, so the object moves rigidly with the tool;
+limits at zero, its cone and twist limits at zero and a stiff angular drive to that pose, so the
+object moves rigidly with the tool;
 when suction turns off the drive is removed and the object falls free. The drive anchors the tip
 a millimetre above the face, which keeps the two from pressing into each other while held.
 
@@ -23,6 +24,7 @@ TOUCH_Z = 0.004  # the tip is on a face when within this height of it (metres)
 TOUCH_EDGE = 0.004  # and at least this far inside the face's edge
 HOLD_GAP = 0.001  # held objects hang this far below the tip
 MIN_IMPULSE = 1e-7  # N*s in one substep: "in contact"
+SWING_STIFFNESS, SWING_DAMPING = 1e4, 10.0  # N*m/rad, N*m*s/rad
 
 
 class SuctionCup:
@@ -73,6 +75,10 @@ class SuctionCup:
         drive.set_limit_z(0, 0)
         drive.set_limit_cone(0, 0)
         drive.set_limit_twist(0, 0)
+        # A zero cone limit does not stop the swing: measured, a held cube pendulums +-2.6 mm
+        # under the tip while carried. A stiff angular (slerp) drive to the locked pose holds it
+        # within 0.2 mm.
+        drive.set_drive_property_slerp(SWING_STIFFNESS, SWING_DAMPING)
         self._drive = drive
         self.held = k
 
