@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from annotate.sim.generate import Cell, CellState, GenerateOptions, GenerateUsageError, _check_out, hyt_composition
+from annotate.sim.generate import Cell, CellState, GenerateOptions, GenerateUsageError, _check_out, _identity, hyt_composition
 from annotate.sim.maniskill.shapes import COLORS, SHAPES, hexagon_mesh, hexagon_obj_file
 from annotate.sim.maniskill.tasks import GROUPS, SIDES, WORKSPACE, area_points, in_area, sample_plan
 from annotate.sources.clevrskills.oracle import resolve_placeholders
@@ -99,22 +99,28 @@ def test_cell_keeps_the_first_successes_in_seed_order() -> None:
 def test_out_folder_rules(tmp_path: Path) -> None:
     opts = GenerateOptions(seed=3, images=False)
     cells = [Cell("stack-tower", 3, 2)]
-    _check_out(tmp_path / "new", opts, cells, overwrite=False)  # absent: fine
-    foreign = tmp_path / "foreign"
+    out = tmp_path / "out"
+    _check_out(out, opts, cells, overwrite=False)  # absent: fine
+    out.mkdir()
+    (out / "README.md").write_text("other files beside the task folders are left alone")
+    _check_out(out, opts, cells, overwrite=False)
+    foreign = out / "single_stack_3obj"
     foreign.mkdir()
     (foreign / "notes.txt").write_text("mine")
-    with pytest.raises(GenerateUsageError, match="not empty"):
-        _check_out(foreign, opts, cells, overwrite=False)
-    with pytest.raises(GenerateUsageError, match="not generated demos"):
-        _check_out(foreign, opts, cells, overwrite=True)
-    ours = tmp_path / "ours"
-    ours.mkdir()
-    (ours / "generate.json").write_text(json.dumps({"options": opts.identity(), "cells": [{"group": "stack-tower", "num_objects": 3, "demos": 2}], "command": "x"}))
-    _check_out(ours, opts, cells, overwrite=False)  # same command: resume
+    with pytest.raises(GenerateUsageError, match="no generated demos"):
+        _check_out(out, opts, cells, overwrite=True)  # never deletes what it did not write
+    (foreign / "notes.txt").unlink()
+    (foreign / "generate.json").write_text(json.dumps({"identity": _identity(opts, cells[0]), "command": "x"}))
+    _check_out(out, opts, cells, overwrite=False)  # the same command again: resume
+    _check_out(out, opts, [Cell("stack-tower", 4, 2)], overwrite=False)  # another cell: its own folder
     with pytest.raises(GenerateUsageError, match="another command"):
-        _check_out(ours, GenerateOptions(seed=4, images=False), cells, overwrite=False)
-    _check_out(ours, GenerateOptions(seed=4, images=False), cells, overwrite=True)
-    assert not ours.exists()
+        _check_out(out, GenerateOptions(seed=4, images=False), cells, overwrite=False)
+    with pytest.raises(GenerateUsageError, match="another command"):
+        _check_out(out, opts, [Cell("stack-tower", 3, 5)], overwrite=False)
+    _check_out(out, GenerateOptions(seed=4, images=False), cells, overwrite=True)
+    assert not foreign.exists() and (out / "README.md").exists()
+    with pytest.raises(GenerateUsageError, match="twice"):
+        _check_out(out, opts, cells * 2, overwrite=False)
 
 
 def test_hexagon_mesh_is_a_closed_prism(tmp_path: Path) -> None:

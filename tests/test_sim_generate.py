@@ -160,8 +160,8 @@ def test_failed_seeds_are_counted_and_never_written(tmp_path: Path) -> None:
                              terminal_width=200)
     assert res.exit_code == 3, res.output
     assert not list(out.rglob("traj_*")), "a failed episode is never written as a demo"
-    report = json.loads((out / "generate.json").read_text())["results"][0]
-    assert report["written"] == 0 and report["failures"] == report["attempts"] == 13
+    report = json.loads((out / "single_stack_2obj" / "generate.json").read_text())
+    assert report["complete"] and report["written"] == 0 and report["failures"] == report["attempts"] == 13
     assert all("not solved within 3 steps" in f["reason"] for f in report["failed_seeds"])
 
 

@@ -13,8 +13,9 @@ from annotate.sim import vulkan
 @pytest.fixture(autouse=True)
 def fresh(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
     monkeypatch.setattr(vulkan, "_SETUP", None)
-    monkeypatch.delenv("VK_ICD_FILENAMES", raising=False)
-    monkeypatch.delenv("VK_DRIVER_FILES", raising=False)
+    for var in ("VK_ICD_FILENAMES", "VK_DRIVER_FILES"):  # set-then-delete so that teardown restores them
+        monkeypatch.setenv(var, "")
+        monkeypatch.delenv(var)
     monkeypatch.setenv("HYT_CACHE", str(tmp_path / "cache"))
     monkeypatch.setattr(vulkan, "ICD_DIRS", (str(tmp_path / "icd.d"),))
     monkeypatch.setattr(vulkan, "_has_gpu_device", lambda: False)

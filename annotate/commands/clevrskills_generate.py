@@ -32,7 +32,9 @@ EPILOG = (
     "Demos land in OUT/<task folder>/traj_<seed>/ in ClevrSkills' own layout (e.g. place_on_top_3obj/traj_7).\n"
     "Seeds --seed, --seed+1, ... are tried per task and object count; the first --demos that succeed in the\n"
     "simulator are kept, failed seeds are counted and never written, so the same command gives the same demos\n"
-    "for any --workers. Rerunning an interrupted command keeps what it finished. Runs offline on the CPU\n"
+    "for any --workers. Each task folder records its seeds and failures in generate.json; rerunning an\n"
+    "interrupted command keeps what it finished; other commands may add other tasks to the same --out.\n"
+    "Runs offline on the CPU"
     "(software Vulkan, see scripts/setup.sh) or on a GPU."
 )
 
@@ -122,8 +124,8 @@ def print_generate_summary(summary) -> None:  # type: ignore[no-untyped-def]
     for r in summary.failure_reasons[:10]:
         console.print(f"  [yellow]failed[/] {r['task']} {r['num_objects']} objects, seed {r['seed']}: {r['reason']}")
     if len(summary.failure_reasons) > 10:
-        console.print(f"  ... and {len(summary.failure_reasons) - 10} more (all in {summary.out}/generate.json)")
+        console.print(f"  ... and {len(summary.failure_reasons) - 10} more (all in {summary.out}/<task folder>/generate.json)")
     if not summary.complete:
-        console.print("[red]fewer demos than asked for[/]: some seeds kept failing; try another --seed or see generate.json")
+        console.print("[red]fewer demos than asked for[/]: some seeds kept failing; see <task folder>/generate.json for why, or try another --seed")
     else:
         console.print(f"next: annotate clevrskills --input {summary.out} --out annotations/generated")
