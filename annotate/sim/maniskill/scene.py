@@ -29,12 +29,12 @@ from annotate.sim.vulkan import cache_dir
 
 ENV_ID = "HytClevrSkills-v0"
 SIM_FREQ, CONTROL_FREQ = 200, 20
-TABLE_HALF = (0.55, 0.6, 0.05)  # the table top's half extents; its surface is z = 0
-TABLE_CENTER_X = -0.2
+TABLE_HALF = (0.9, 0.9, 0.05)  # the table top's half extents; its surface is z = 0
+TABLE_CENTER_X = -0.45
 TABLE_RGB = (0.72, 0.62, 0.50)
 FRICTION = (0.9, 0.7)  # static, dynamic: primitives stay where they are put and stack
 SPAWN_LIFT = 1e-4  # objects start this far above the table (no initial interpenetration)
-BASE_CAMERA_EYE, BASE_CAMERA_TARGET = (0.30, 0.0, 0.50), (-0.14, 0.0, 0.0)
+BASE_CAMERA_EYE, BASE_CAMERA_TARGET = (0.24, 0.0, 0.44), (-0.22, 0.0, 0.02)
 HAND_CAMERA_EYE, HAND_CAMERA_TARGET = (0.06, 0.0, -0.12), (0.0, 0.0, 0.12)  # in the tool tip's frame (z = along the stick)
 
 
