@@ -147,6 +147,8 @@ def test_cli_usage_errors_exit_2(tmp_path: Path) -> None:
     assert both.exit_code == 2 and "exactly one" in both.output
     none = runner.invoke(app, ["clevrskills", "generate", "--out", str(tmp_path / "o")])
     assert none.exit_code == 2
+    mixed = runner.invoke(app, ["clevrskills", "generate", "--composition", "hyt", "--objects", "2", "--out", str(tmp_path / "o")])
+    assert mixed.exit_code == 2 and "--objects goes with --task" in mixed.output
     zero = runner.invoke(app, ["clevrskills", "generate", "--task", "stack-tower", "--demos", "0", "--out", str(tmp_path / "o")])
     assert zero.exit_code == 2 and "--demos" in zero.output
     assert not (tmp_path / "o").exists()

@@ -42,7 +42,7 @@ EPILOG = (
 def generate(
     out: Annotated[Path, typer.Option("--out", "-o", help="Folder the demos are written to (created).")],
     task: Annotated[Optional[Task], typer.Option(help="One task group (with --objects). Either this or --composition.")] = None,
-    objects: Annotated[int, typer.Option(help="Objects in the scene for --task (2-4 as in HyT; up to 8).")] = 3,
+    objects: Annotated[Optional[int], typer.Option(help="Objects in the scene for --task (2-4 as in HyT; up to 8). Default: 3.")] = None,
     composition: Annotated[Optional[Composition], typer.Option(help="hyt: all three task groups, --demos each, split 25% / 50% / 25% over 2 / 3 / 4 objects.")] = None,
     demos: Annotated[int, typer.Option(help="Successful demos wanted: for --task in total, for --composition per task group.")] = 10,
     seed: Annotated[int, typer.Option(help="First episode seed; episode i of a task and object count uses seed + i.")] = 0,
@@ -61,6 +61,9 @@ def generate(
         fail("give exactly one of --task (with --objects) or --composition hyt")
     if demos < 1:
         fail("--demos must be at least 1")
+    if composition is not None and objects is not None:
+        fail("--objects goes with --task; --composition hyt fixes the object counts (2, 3 and 4)")
+    objects = 3 if objects is None else objects
     if not 2 <= objects <= 8:
         fail("--objects must be between 2 and 8 (HyT used 2, 3 and 4)")
     if image_size < 16:
