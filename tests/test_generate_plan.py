@@ -117,7 +117,7 @@ def test_out_folder_rules(tmp_path: Path) -> None:
         _check_out(out, GenerateOptions(seed=4, images=False), cells, overwrite=False)
     with pytest.raises(GenerateUsageError, match="another command"):
         _check_out(out, opts, [Cell("stack-tower", 3, 5)], overwrite=False)
-    _check_out(out, GenerateOptions(seed=4, images=False), cells, overwrite=True)
+    _check_out(out, opts, cells, overwrite=True)  # --overwrite: regenerate even the same command
     assert not foreign.exists() and (out / "README.md").exists()
     with pytest.raises(GenerateUsageError, match="twice"):
         _check_out(out, opts, cells * 2, overwrite=False)

@@ -51,7 +51,7 @@ def generate(
     image_size: Annotated[int, typer.Option(help="Camera resolution, pixels (ClevrSkills: 256).")] = 256,
     start_held: Annotated[bool, typer.Option(help="The first object to move starts in the suction cup ('Place ...'; the oracle skips moving to it and picking it).")] = False,
     max_steps: Annotated[Optional[int], typer.Option(help="Give up on an episode after this many control steps (default: 60 + 160 per pick-and-place).")] = None,
-    overwrite: Annotated[bool, typer.Option(help="Replace demos generated earlier into --out by another command.")] = False,
+    overwrite: Annotated[bool, typer.Option(help="Regenerate the task folders this command writes, deleting the demos generated there before (other folders are left alone).")] = False,
     quiet: Annotated[bool, typer.Option(help="No progress bar.")] = False,
 ) -> None:
     """Generate ClevrSkills-style demos (oracle traces, suction, success checked in physics) on ManiSkill3."""
