@@ -15,8 +15,8 @@ from typing import Annotated
 import typer
 
 from annotate import __version__
-from annotate.commands.clevrskills import clevrskills_app
 from annotate.commands.clevrskills_generate import EPILOG as GENERATE_EPILOG, generate
+from annotate.commands.clevrskills import clevrskills_app
 from annotate.commands.validate import validate
 
 app = typer.Typer(

@@ -1,9 +1,6 @@
 #!/usr/bin/env bash
-# The test command on a fresh Debian 12 machine: install what the tests need first (scripts/setup.sh:
-# system packages, Mesa 25 lavapipe from bookworm-backports for SAPIEN's Vulkan, the venv with
-# torch==2.13.0 installed before the rest), then run pytest with the venv, simulator tests included.
-#   scripts/test.sh                 # the whole suite
-#   scripts/test.sh -m sim -q       # only the simulator tests
+# Set everything up (scripts/setup.sh: system packages, software Vulkan, the venv with every
+# extra), then run the whole test suite, simulator tests included. Extra arguments go to pytest.
 set -euo pipefail
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 "$repo/scripts/setup.sh"
