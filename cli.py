@@ -15,6 +15,7 @@ from typing import Annotated
 import typer
 
 from annotate import __version__
+from annotate.commands.clevrskills_generate import EPILOG as GENERATE_EPILOG, generate
 from annotate.commands.clevrskills import clevrskills_app
 from annotate.commands.teleop import teleop_app
 from annotate.commands.hyt import hyt_app
@@ -35,6 +36,7 @@ app = typer.Typer(
         "Exit status: 0 all annotated / valid, 3 some episodes rejected, 2 usage error, 1 invalid dataset."
     ),
 )
+clevrskills_app.command("generate", epilog=GENERATE_EPILOG)(generate)
 app.add_typer(clevrskills_app, name="clevrskills")
 app.add_typer(teleop_app, name="teleop")
 app.add_typer(hyt_app, name="hyt")

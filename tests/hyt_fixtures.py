@@ -29,7 +29,7 @@ def _once(key: str, make: Callable[[], Any]) -> Any:
 
 
 def annotate_bundled(out: Path, *extra: str) -> Path:
-    """`annotate clevrskills` on the bundled samples (6 episodes, 383 frames) into `out`."""
+    """`annotate clevrskills` on the bundled samples (6 episodes) into `out`."""
     from cli import app
 
     result = CliRunner().invoke(app, ["clevrskills", "--out", str(out), "--quiet", "--workers", "1", *extra])

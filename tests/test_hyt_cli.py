@@ -23,7 +23,8 @@ def test_preview_prints_n_samples_with_their_modality_formats(cs_dataset: Path) 
     out = result.output
     assert sum(1 for line in out.splitlines() if line.startswith("#")) == 8
     assert out.count("  prompt  ") == 8 and out.count("  bins    ") == 8
-    assert "8 sample(s) of 383 frames in 6 episodes" in out
+    frames = json.loads((cs_dataset / "meta" / "info.json").read_text())["total_frames"]
+    assert f"8 sample(s) of {frames} frames in 6 episodes" in out
     assert "act 0.25, think 0.50, follow 0.25" in out
     lines = out.splitlines()
     for i, line in enumerate(lines):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from collections import Counter
 from pathlib import Path
 from typing import Any
@@ -20,7 +21,11 @@ from annotate.hyt.encode import IGNORE_INDEX
 from annotate.hyt.modality import MODALITIES
 from annotate.hyt.shards import DatasetError
 
-FRAMES = 383  # the bundled samples: 6 episodes
+
+@pytest.fixture(scope="module")
+def FRAMES(cs_dataset: Path) -> int:  # noqa: N802 - reads like the constant it replaces
+    """Frames of the bundled samples as annotated (the samples are regenerated over time)."""
+    return json.loads((cs_dataset / "meta" / "info.json").read_text())["total_frames"]
 
 
 def key(sample: dict[str, Any]) -> tuple:
@@ -32,7 +37,7 @@ def stream(ds: HyTDataset, workers: int) -> list[dict[str, Any]]:
     return list(loader)
 
 
-def test_plain_samples_follow_the_formats_of_each_modality(cs_dataset: Path) -> None:
+def test_plain_samples_follow_the_formats_of_each_modality(cs_dataset: Path, FRAMES: int) -> None:
     ds = HyTDataset(cs_dataset, processor=None, seed=0)
     samples = list(ds)
     assert len(samples) == FRAMES and sorted(s["index"] for s in samples) == list(range(FRAMES))
@@ -52,7 +57,7 @@ def test_plain_samples_follow_the_formats_of_each_modality(cs_dataset: Path) -> 
         assert ("gripper on" in s["prompt"]) or ("gripper off" in s["prompt"])
 
 
-def test_same_sample_for_any_number_of_workers(cs_no_images: Path) -> None:
+def test_same_sample_for_any_number_of_workers(cs_no_images: Path, FRAMES: int) -> None:
     ds = HyTDataset(cs_no_images, processor=None, seed=5, images=False, shuffle_buffer=64)
     ds.set_epoch(2)
     by_workers = {}
@@ -67,7 +72,7 @@ def test_same_sample_for_any_number_of_workers(cs_no_images: Path) -> None:
         assert key(ds.sample(index)) == by_workers[0][index]
 
 
-def test_seed_and_epoch_determine_order_and_modalities(cs_no_images: Path) -> None:
+def test_seed_and_epoch_determine_order_and_modalities(cs_no_images: Path, FRAMES: int) -> None:
     def run(seed: int, epoch: int) -> list[tuple]:
         ds = HyTDataset(cs_no_images, processor=None, seed=seed, images=False)
         ds.set_epoch(epoch)
@@ -81,7 +86,7 @@ def test_seed_and_epoch_determine_order_and_modalities(cs_no_images: Path) -> No
     assert in_order == list(range(FRAMES))
 
 
-def test_modality_frequencies_over_epochs_match_the_weights(cs_no_images: Path) -> None:
+def test_modality_frequencies_over_epochs_match_the_weights(cs_no_images: Path, FRAMES: int) -> None:
     ds = HyTDataset(cs_no_images, processor=None, seed=0, images=False, weights={"act": 0.2, "think": 0.3, "follow": 0.5})
     counts: Counter[str] = Counter()
     for epoch in range(12):
@@ -105,7 +110,7 @@ def test_frames_without_thoughts_are_act_only(cs_dataset: Path, tmp_path: Path) 
     assert set(with_thought) == set(MODALITIES)
 
 
-def test_a_dataset_without_any_thought_is_refused_with_what_to_do(cs_dataset: Path, tmp_path: Path) -> None:
+def test_a_dataset_without_any_thought_is_refused_with_what_to_do(cs_dataset: Path, tmp_path: Path, FRAMES: int) -> None:
     none = rewrite_shards(cs_dataset, tmp_path / "none", lambda t, ep: null_thoughts(t, lambda f: False))
     with pytest.raises(DatasetError, match=r"no frame has a thought.*weights=\{'act': 1.0\}"):
         HyTDataset(none, processor=None, images=False)
@@ -120,7 +125,7 @@ def test_a_dataset_without_any_thought_is_refused_with_what_to_do(cs_dataset: Pa
         HyTDataset(no_column, processor=None, images=False)
 
 
-def test_sources_without_gripper_text_get_prompts_without_it(cs_dataset: Path, tmp_path: Path) -> None:
+def test_sources_without_gripper_text_get_prompts_without_it(cs_dataset: Path, tmp_path: Path, FRAMES: int) -> None:
     libero_like = rewrite_shards(cs_dataset, tmp_path / "nogrip", lambda t, ep: t.drop_columns(["gripper_text"]))
     samples = list(HyTDataset(libero_like, processor=None, images=False, seed=1))
     assert len(samples) == FRAMES
@@ -153,7 +158,7 @@ def test_bad_inputs_name_the_problem_and_the_fix(cs_no_images: Path, tmp_path: P
         HyTDataset(cs_no_images, processor=object(), images=False)
 
 
-def test_encoded_samples_mask_exactly_the_targets(cs_dataset: Path, tiny_proc) -> None:
+def test_encoded_samples_mask_exactly_the_targets(cs_dataset: Path, tiny_proc, FRAMES: int) -> None:
     ds = HyTDataset(cs_dataset, processor=tiny_proc, seed=0)
     plain = HyTDataset(cs_dataset, processor=None, seed=0)
     tok = tiny_proc.tokenizer
