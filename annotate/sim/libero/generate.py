@@ -1,0 +1,249 @@
+"""Scripted LIBERO demos written as LIBERO demo files, with their phases as ground truth.
+
+For each requested demo the task's i-th benchmark initial state is loaded, the scene settles
+for a few no-op steps (not recorded, like the steps LIBERO's release drops), and the waypoint
+policy runs while every step is recorded exactly as LIBERO records it: the flattened state
+before the action, the action, proprioception, and both cameras in the raw (stored) frame.
+Only demos that end in the task's success predicate are kept.
+
+Beside `<task>_demo.hdf5` goes `<task>_demo.phases.json`: per demo, the scripted phases and
+the subtasks they belong to (step indices in the file's own steps, after any no-op removal),
+and the simulator truth at generation time (the segmentation boxes of the live scene and the
+gripper pixel by robosuite's own projection), against which annotation quality is scored.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from annotate.dataset import atomic_write_json
+from annotate.sim.libero.labels import mask_boxes
+from annotate.sim.libero.policy import PoseController, Rollout, rotation_vector, run_script, script_for
+from annotate.sim.libero.render import Renderer
+from annotate.sim.libero.scene import AGENTVIEW, WRIST, LiberoScene, scene_for
+from annotate.sources.libero import hdf5
+from annotate.sources.libero.bddl import parse_task
+
+PHASES_FORMAT = "hyt-annotate/libero-scripted-phases/1"
+SETTLE_STEPS = 10
+
+
+@dataclass(frozen=True)
+class GenerateOptions:
+    suite: str
+    task: int
+    demos: int
+    out: Path
+    variant: str = hdf5.ORIGINAL  # original (128 px, attrs) | openvla (256 px, no-ops removed, no attrs)
+    image_size: int | None = None  # default: 128 original, 256 openvla
+    max_attempts: int | None = None  # initial states tried; default 3 x demos
+    first_init: int = 0
+
+    @property
+    def size(self) -> int:
+        return self.image_size or (128 if self.variant == hdf5.ORIGINAL else 256)
+
+
+@dataclass
+class GeneratedDemo:
+    record: hdf5.DemoRecord
+    phases: list[dict[str, Any]]
+    subtasks: list[dict[str, Any]]
+    truth: dict[str, Any]
+    init_index: int
+    rollout_steps: int
+
+
+@dataclass
+class GenerateReport:
+    file: Path
+    phases_file: Path
+    kept: int
+    attempts: int
+    failed_inits: list[int] = field(default_factory=list)
+    seconds: float = 0.0
+    steps: int = 0
+
+
+def benchmark_task(suite: str, index: int) -> tuple[str, Path, np.ndarray]:
+    """(task name, BDDL path, initial states) of a benchmark suite's index-th task."""
+    from annotate.sim.libero import gl
+
+    gl.configure()
+    from libero.libero import benchmark, get_libero_path
+
+    suites = benchmark.get_benchmark_dict()
+    if suite.lower() not in suites:
+        raise ValueError(f"unknown suite {suite!r}; LIBERO has {', '.join(sorted(suites))}")
+    bench = suites[suite.lower()]()
+    if not 0 <= index < bench.n_tasks:
+        raise ValueError(f"--task {index} is out of range: {suite} has tasks 0..{bench.n_tasks - 1}")
+    task = bench.get_task(index)
+    path = Path(get_libero_path("bddl_files")) / task.problem_folder / task.bddl_file
+    return task.name, path, bench.get_task_init_states(index)
+
+
+def _is_noop(action: np.ndarray, previous: np.ndarray | None) -> bool:
+    """OpenVLA's rule: no arm motion and the same gripper command as the step before."""
+    return previous is not None and float(np.linalg.norm(action[:-1])) < 1e-4 and action[-1] == previous[-1]
+
+
+def _robosuite_pixel(scene: LiberoScene, point: np.ndarray, size: int) -> list[int]:
+    """The gripper pixel by robosuite's own camera utilities: (row, col) in the upright frame."""
+    from robosuite.utils.camera_utils import get_camera_transform_matrix, project_points_from_world_to_camera
+
+    m = get_camera_transform_matrix(scene.sim, AGENTVIEW, size, size)
+    return [int(v) for v in project_points_from_world_to_camera(point[None], m, size, size)[0]]
+
+
+def rollout_demo(scene: LiberoScene, init_state: np.ndarray, size: int, variant: str) -> tuple[GeneratedDemo | None, Rollout]:
+    """Run the script from one initial state; the recorded demo if the task succeeded."""
+    task = parse_task(scene.bddl_path.read_text())
+    scene.env.set_init_state(init_state)
+    settle = np.zeros(7)
+    settle[6] = -1.0
+    for _ in range(SETTLE_STEPS):
+        scene.env.step(settle)
+    agent = Renderer(scene, AGENTVIEW, size)
+    wrist = Renderer(scene, WRIST, size)
+    rec: dict[str, list[Any]] = {k: [] for k in ("actions", "states", "ee_pos", "ee_ori", "grip", "joints", "quat",
+                                                 "agent", "wrist", "boxes", "visible", "pixel")}
+    joint_adr = [scene.model.jnt_qposadr[scene.sim.model.joint_name2id(f"robot0_joint{i}")] for i in range(1, 8)]
+    start_state = scene.flat_state()
+
+    def record(action: np.ndarray) -> None:
+        rot = np.array(scene.data.site_xmat[scene.grip_site]).reshape(3, 3)
+        ee = scene.ee_pos()
+        rec["actions"].append(action.copy())
+        rec["states"].append(scene.flat_state())
+        rec["ee_pos"].append(ee)
+        rec["ee_ori"].append(rotation_vector(rot))
+        rec["grip"].append(scene.gripper_qpos())
+        rec["joints"].append(np.array(scene.data.qpos[joint_adr]))
+        rec["quat"].append(_site_quat(rot))
+        rec["agent"].append(agent.rgb())
+        rec["wrist"].append(wrist.rgb())
+        boxes, visible = mask_boxes(agent.geom_ids(), scene.objects)
+        rec["boxes"].append(boxes)
+        rec["visible"].append(visible)
+        rec["pixel"].append(_robosuite_pixel(scene, ee, size))
+
+    script = script_for(scene, task)
+    rollout = run_script(scene, script, record, PoseController(scene))
+    for _ in range(5):  # let a released object come to rest before judging success
+        scene.env.step(settle)
+    if not scene.check_success():
+        return None, rollout
+
+    actions = np.array(rec["actions"])
+    keep = np.ones(len(actions), dtype=bool)
+    if variant == hdf5.OPENVLA:
+        for i in range(1, len(actions)):
+            keep[i] = not _is_noop(actions[i], actions[i - 1])
+    new_index = np.cumsum(keep) - 1  # kept position of each rollout step
+    idx = np.flatnonzero(keep)
+    t = len(idx)
+
+    def kept_start(step: int) -> int:
+        later = idx[idx >= step]
+        return int(new_index[later[0]]) if len(later) else t
+
+    phases = [{"name": p.name, "subtask": p.subtask, "start": kept_start(p.start), "stop": kept_start(p.stop)}
+              for p in rollout.phases]
+    subtasks = []
+    for i, s in enumerate(script.subtasks):
+        first = min(p["start"] for p in phases if p["subtask"] == i)
+        subtasks.append({"text": s.text, "kind": s.kind, "start": first})
+    ee = np.array(rec["ee_pos"])[idx]
+    grip = np.array(rec["grip"])[idx]
+    quat = np.array(rec["quat"])[idx]
+    rewards = np.zeros(t, dtype=np.uint8)
+    rewards[-1] = 1
+    record_ = hdf5.DemoRecord(
+        actions=actions[idx], states=np.array(rec["states"])[idx],
+        robot_states=np.concatenate([grip, ee, quat], axis=1), ee_pos=ee, ee_ori=np.array(rec["ee_ori"])[idx],
+        gripper_states=grip, joint_states=np.array(rec["joints"])[idx],
+        agentview=np.array(rec["agent"])[idx], wrist=np.array(rec["wrist"])[idx],
+        rewards=rewards, dones=rewards.copy(), model_file=scene.sim.model.get_xml(), init_state=start_state,
+    )
+    truth = {
+        "objects": list(scene.objects.names),
+        "frame": "raw",
+        "boxes": np.array(rec["boxes"])[idx].tolist(),
+        "visible": np.array(rec["visible"])[idx].astype(int).tolist(),
+        "gripper_pixel_robosuite": np.array(rec["pixel"])[idx].tolist(),
+        "gripper_pixel_frame": "upright (row, col), robosuite.utils.camera_utils.project_points_from_world_to_camera",
+    }
+    return GeneratedDemo(record_, phases, subtasks, truth, -1, rollout.steps), rollout
+
+
+def _site_quat(rot: np.ndarray) -> np.ndarray:
+    """(x, y, z, w) quaternion of a rotation matrix (robosuite's eef quat order)."""
+    import mujoco
+
+    q = np.zeros(4)
+    mujoco.mju_mat2Quat(q, rot.reshape(-1))
+    return np.array([q[1], q[2], q[3], q[0]])
+
+
+def data_attrs(scene: LiberoScene, suite: str, name: str, bddl_path: Path, size: int) -> dict[str, Any]:
+    """The original release's data.attrs for a task."""
+    task = parse_task(bddl_path.read_text())
+    problem = task.problem or "LIBERO_Tabletop_Manipulation"
+    problem_info = {"problem_name": problem.lower(), "domain_name": "robosuite", "language_instruction": task.language}
+    bddl_name = f"libero/libero/bddl_files/{suite}/{bddl_path.name}"
+    env_args = {"type": 1, "env_name": problem, "problem_name": problem.lower(), "bddl_file": bddl_name,
+                "env_kwargs": {"robots": ["Panda"], "controller_configs": {"type": "OSC_POSE"}, "camera_heights": size,
+                               "camera_widths": size, "camera_names": [AGENTVIEW, WRIST], "control_freq": 20}}
+    return {"env_name": problem, "problem_info": json.dumps(problem_info), "env_args": json.dumps(env_args),
+            "bddl_file_name": bddl_name, "bddl_file_content": bddl_path.read_text(), "macros_image_convention": "opengl"}
+
+
+def generate(options: GenerateOptions, progress: Callable[[int, int, bool], None] | None = None) -> GenerateReport:
+    """Generate `options.demos` successful demos of one task into `options.out`."""
+    if options.variant not in (hdf5.ORIGINAL, hdf5.OPENVLA):
+        raise ValueError(f"--variant must be {hdf5.ORIGINAL} or {hdf5.OPENVLA}")
+    start = time.perf_counter()
+    name, bddl_path, inits = benchmark_task(options.suite, options.task)
+    scene = scene_for(bddl_path.read_text(), bddl_path)
+    attempts_allowed = options.max_attempts or 3 * options.demos
+    demos: list[GeneratedDemo] = []
+    failed: list[int] = []
+    attempts = 0
+    steps = 0
+    i = options.first_init
+    while len(demos) < options.demos and attempts < attempts_allowed:
+        init_index = i % len(inits)
+        demo, rollout = rollout_demo(scene, inits[init_index], options.size, options.variant)
+        attempts += 1
+        steps += rollout.steps
+        if demo is None:
+            failed.append(init_index)
+        else:
+            demo.init_index = init_index
+            demos.append(demo)
+        if progress is not None:
+            progress(attempts, len(demos), demo is not None)
+        i += 1
+    out = Path(options.out)
+    file = out / f"{name}_demo.hdf5"
+    phases_file = out / f"{name}_demo.phases.json"
+    if demos:
+        attrs = data_attrs(scene, options.suite, name, bddl_path, options.size) if options.variant == hdf5.ORIGINAL else None
+        hdf5.write_file(file, [d.record for d in demos], options.variant, attrs)
+        atomic_write_json(phases_file, {
+            "format": PHASES_FORMAT, "suite": options.suite, "task_index": options.task, "task": name,
+            "variant": options.variant, "image_size": options.size,
+            "demos": {f"demo_{k}": {"init_index": d.init_index, "length": int(d.record.actions.shape[0]),
+                                    "rollout_steps": d.rollout_steps, "subtasks": d.subtasks, "phases": d.phases,
+                                    "truth": d.truth}
+                      for k, d in enumerate(demos)},
+        })
+    return GenerateReport(file, phases_file, len(demos), attempts, failed, time.perf_counter() - start, steps)

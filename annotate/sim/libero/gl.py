@@ -1,0 +1,52 @@
+"""Choose MuJoCo's headless OpenGL platform before robosuite is imported.
+
+robosuite reads MUJOCO_GL once, when `robosuite.utils.binding_utils` is first imported, and
+falls back to GLFW (which needs a display) when it is unset. So the choice must be made before
+any import of robosuite or libero, and made the same way in every worker process: EGL when the
+EGL library is present (faster, and what LIBERO's own scripts use), else OSMesa.
+"""
+
+from __future__ import annotations
+
+import ctypes.util
+import os
+import sys
+
+_SUPPORTED = ("egl", "osmesa")
+_LIBRARIES = {"egl": "EGL", "osmesa": "OSMesa"}
+
+
+class RenderingUnavailable(RuntimeError):
+    """No headless OpenGL platform MuJoCo can render with."""
+
+
+def configure() -> str:
+    """Set MUJOCO_GL / PYOPENGL_PLATFORM (egl, else osmesa) and return the platform chosen.
+
+    A platform the user set explicitly is kept if it is supported and its library is present.
+    """
+    requested = os.environ.get("MUJOCO_GL", "").strip().lower()
+    if requested and requested not in _SUPPORTED:
+        raise RenderingUnavailable(
+            f"MUJOCO_GL={requested!r} is not supported for headless LIBERO rendering; "
+            f"unset it or use one of {', '.join(_SUPPORTED)}"
+        )
+    candidates = (requested,) if requested else _SUPPORTED
+    for platform in candidates:
+        if ctypes.util.find_library(_LIBRARIES[platform]) is not None:
+            break
+    else:
+        raise RenderingUnavailable(
+            f"no OpenGL library for {' or '.join(candidates)} was found; install the system packages "
+            "with `sudo apt-get install libegl1 libegl-mesa0 libgl1 libglx-mesa0 libosmesa6` "
+            "(scripts/setup.sh does this)"
+        )
+    loaded = sys.modules.get("robosuite.utils.binding_utils")
+    if loaded is not None and os.environ.get("MUJOCO_GL", "").lower() != platform:
+        raise RenderingUnavailable(
+            f"robosuite was imported before MUJOCO_GL was set to {platform!r}; import "
+            "annotate.sim.libero before robosuite or set MUJOCO_GL yourself"
+        )
+    os.environ["MUJOCO_GL"] = platform
+    os.environ["PYOPENGL_PLATFORM"] = platform
+    return platform

@@ -1,0 +1,234 @@
+"""A waypoint policy for LIBERO tasks, with the phases it goes through as ground truth.
+
+The policy drives the OSC_POSE controller LIBERO demos are recorded with: a proportional step
+toward the current waypoint (translation in units of the controller's 5 cm per action),
+holding the starting gripper orientation, and the gripper command (-1 open, +1 close). Each
+waypoint belongs to a named phase (approach, descend, close, lift, ...) and each phase to one
+subtask of the task's plan, so a finished rollout says exactly at which step every subtask
+began: the ground truth the labels are scored against.
+
+Scripts exist for the goal predicates LIBERO's pick-and-place and articulated tasks use:
+On / In (pick the object, carry it over the target, lower, release) and Open / Close of a
+drawer (grasp the handle and pull, or push the drawer front).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from annotate.sim.libero.camera import box_corners
+from annotate.sim.libero.scene import LiberoScene
+from annotate.sources.libero import phrasing
+from annotate.sources.libero.bddl import Task, resolve_region
+
+OPEN, CLOSE = -1.0, 1.0
+POS_SCALE = 0.05  # metres per unit action (OSC_POSE output_max)
+ROT_SCALE = 0.5  # radians per unit action
+
+
+class ScriptError(ValueError):
+    """The task has a goal the scripted policy cannot perform."""
+
+
+def rotation_vector(rot: np.ndarray) -> np.ndarray:
+    """Axis * angle of a rotation matrix (angles below pi)."""
+    cos = np.clip((np.trace(rot) - 1.0) / 2.0, -1.0, 1.0)
+    angle = float(np.arccos(cos))
+    skew = np.array([rot[2, 1] - rot[1, 2], rot[0, 2] - rot[2, 0], rot[1, 0] - rot[0, 1]])
+    if angle < 1e-8:
+        return skew / 2.0
+    return skew * (angle / (2.0 * np.sin(angle)))
+
+
+@dataclass(frozen=True)
+class Waypoint:
+    """Reach `target` (evaluated when the waypoint starts) with the gripper commanded `grip`.
+
+    kind "reach" ends within `tol` metres; kind "grip" holds still until the fingers stop
+    moving (the gripper has closed on something or is fully open).
+    """
+
+    phase: str
+    subtask: int
+    kind: str  # reach | grip
+    grip: float
+    target: Callable[[], np.ndarray] | None = None
+    tol: float = 0.01
+    max_steps: int = 120
+
+
+@dataclass
+class PlannedSubtask:
+    text: str
+    kind: str
+
+
+@dataclass
+class Script:
+    subtasks: list[PlannedSubtask]
+    waypoints: list[Waypoint]
+
+
+@dataclass
+class PhaseRecord:
+    name: str
+    subtask: int
+    start: int
+    stop: int
+
+
+@dataclass
+class Rollout:
+    phases: list[PhaseRecord] = field(default_factory=list)
+    steps: int = 0
+    completed: bool = False
+
+
+class PoseController:
+    """Proportional OSC_POSE actions toward a position, holding one orientation."""
+
+    def __init__(self, scene: LiberoScene, gain: float = 3.0) -> None:
+        self.scene = scene
+        self.gain = gain
+        self.orientation = self._rotation()
+
+    def _rotation(self) -> np.ndarray:
+        return np.array(self.scene.data.site_xmat[self.scene.grip_site]).reshape(3, 3)
+
+    def action(self, target: np.ndarray | None, grip: float) -> np.ndarray:
+        a = np.zeros(7)
+        if target is not None:
+            a[:3] = np.clip(self.gain * (target - self.scene.ee_pos()) / POS_SCALE, -1.0, 1.0)
+            err = rotation_vector(self.orientation @ self._rotation().T)
+            a[3:6] = np.clip(2.0 * err / ROT_SCALE, -1.0, 1.0)
+        a[6] = grip
+        return a
+
+
+def world_box(scene: LiberoScene, geoms: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """World-axis-aligned (low, high) corners around a set of geoms' boxes."""
+    aabb = np.asarray(scene.model.geom_aabb).reshape(-1, 6)[geoms]
+    rot = np.asarray(scene.data.geom_xmat)[geoms].reshape(-1, 3, 3)
+    centers = np.asarray(scene.data.geom_xpos)[geoms] + np.einsum("nij,nj->ni", rot, aabb[:, :3])
+    corners = box_corners(centers, rot, aabb[:, 3:]).reshape(-1, 3)
+    return corners.min(axis=0), corners.max(axis=0)
+
+
+def _object_index(scene: LiberoScene, name: str) -> int:
+    try:
+        return scene.objects.names.index(name)
+    except ValueError:
+        raise ScriptError(f"{name} is not an object of the scene") from None
+
+
+def pick_and_place(scene: LiberoScene, task: Task, obj: str, target: str, relation: str, first: int = 0) -> Script:
+    """On/In(obj, target): rim or body grasp from above, carry over the target, lower, release."""
+    k = _object_index(scene, obj)
+    owner, region = resolve_region(task, target)
+    t = _object_index(scene, owner)
+    geoms_obj = scene.objects.visual_geoms[k]
+    target_geoms = scene.objects.parts.get(f"{owner}_{region}".replace("_region", "")) if region else None
+    state: dict[str, np.ndarray] = {}
+
+    def grasp_point() -> np.ndarray:
+        lo, hi = world_box(scene, geoms_obj)
+        center = (lo + hi) / 2.0
+        half_y = (hi[1] - lo[1]) / 2.0
+        # Fingers close along world y: a wide object is taken by its rim on the side facing +y,
+        # a narrow one across its body.
+        offset = np.array([0.0, max(half_y - 0.012, 0.0) if half_y > 0.035 else 0.0, 0.0])
+        depth = 0.02 if half_y > 0.035 else min(0.03, (hi[2] - lo[2]) / 2.0)
+        state["offset"] = offset
+        state["bottom_to_grasp"] = np.array([0.0, 0.0, hi[2] - depth - lo[2]])
+        return np.array([center[0], center[1], hi[2] - depth]) + offset
+
+    def place_point() -> np.ndarray:
+        geoms = target_geoms if target_geoms is not None and len(target_geoms) else scene.objects.visual_geoms[t]
+        lo, hi = world_box(scene, geoms)
+        center = (lo + hi) / 2.0
+        top = hi[2] if relation == "On" else lo[2] + 0.02
+        return np.array([center[0], center[1], top + 0.01]) + state["offset"] + state["bottom_to_grasp"]
+
+    def above(point: Callable[[], np.ndarray], dz: float) -> Callable[[], np.ndarray]:
+        return lambda: point() + np.array([0.0, 0.0, dz])
+
+    def here_up(dz: float) -> Callable[[], np.ndarray]:
+        return lambda: scene.ee_pos() + np.array([0.0, 0.0, dz])
+
+    def remembered(name: str, fn: Callable[[], np.ndarray]) -> Callable[[], np.ndarray]:
+        def f() -> np.ndarray:
+            state[name] = fn()
+            return state[name]
+        return f
+
+    subtasks = [PlannedSubtask(text, kind) for text, kind in phrasing.pick_and_place(task, obj, target, relation)]
+    s0 = first
+    waypoints = [
+        Waypoint("approach", s0, "reach", OPEN, above(remembered("grasp", grasp_point), 0.10)),
+        Waypoint("descend", s0 + 1, "reach", OPEN, lambda: state["grasp"], tol=0.006),
+        Waypoint("close", s0 + 1, "grip", CLOSE),
+        Waypoint("lift", s0 + 2, "reach", CLOSE, lambda: state["grasp"] + np.array([0.0, 0.0, 0.15])),
+        Waypoint("carry", s0 + 2, "reach", CLOSE, above(remembered("place", place_point), 0.10)),
+        Waypoint("lower", s0 + 3, "reach", CLOSE, lambda: state["place"], tol=0.008),
+        Waypoint("open", s0 + 3, "grip", OPEN),
+        Waypoint("retreat", s0 + 3, "reach", OPEN, here_up(0.10)),
+    ]
+    return Script(subtasks, waypoints)
+
+
+def script_for(scene: LiberoScene, task: Task) -> Script:
+    """The waypoint script for a task's goal, predicate by predicate in BDDL order."""
+    subtasks: list[PlannedSubtask] = []
+    waypoints: list[Waypoint] = []
+    for pred in task.goal:
+        if pred[0] in ("On", "In") and len(pred) == 3:
+            part = pick_and_place(scene, task, pred[1], pred[2], pred[0], first=len(subtasks))
+        else:
+            raise ScriptError(f"no scripted policy for the goal predicate ({' '.join(pred)})")
+        subtasks += part.subtasks
+        waypoints += part.waypoints
+    return Script(subtasks, waypoints)
+
+
+def run_script(scene: LiberoScene, script: Script, on_step: Callable[[np.ndarray], None],
+               controller: PoseController | None = None) -> Rollout:
+    """Execute a script; `on_step(action)` is called before every env step (to record)."""
+    ctl = controller or PoseController(scene)
+    out = Rollout()
+    step = 0
+    for wp in script.waypoints:
+        start = step
+        target = wp.target() if wp.target is not None else None
+        for action in _waypoint_actions(scene, ctl, wp, target):
+            on_step(action)
+            scene.env.step(action)
+            step += 1
+        out.phases.append(PhaseRecord(wp.phase, wp.subtask, start, step))
+    out.steps = step
+    out.completed = True
+    return out
+
+
+def _waypoint_actions(scene: LiberoScene, ctl: PoseController, wp: Waypoint, target: np.ndarray | None) -> Iterator[np.ndarray]:
+    if wp.kind == "reach":
+        assert target is not None
+        for _ in range(wp.max_steps):
+            if np.linalg.norm(target - scene.ee_pos()) < wp.tol:
+                return
+            yield ctl.action(target, wp.grip)
+        return
+    # The arm holds still (an exact no-op apart from the gripper, as in human LIBERO demos,
+    # which OpenVLA's regeneration then drops) until the fingers stop moving.
+    previous = None
+    still = np.zeros(7)
+    still[6] = wp.grip
+    for n in range(wp.max_steps // 4):
+        q = scene.gripper_qpos()
+        width = float(q[0] - q[1])
+        if n >= 3 and previous is not None and abs(width - previous) < 2e-4:
+            return
+        previous = width
+        yield still.copy()

@@ -1,0 +1,177 @@
+"""One LIBERO task's simulated scene, built once per task per process and reused for every episode.
+
+Building a LIBERO environment compiles its MJCF and resets it (6-20 s on two cores), while
+setting a stored state costs well under a millisecond; so a worker keeps one `LiberoScene` per
+task (keyed by the BDDL text) and replays every episode of that task on it. The scene also
+knows, once, which MuJoCo bodies and geoms make up each named object, which is what the boxes,
+the distances and the segmentation labels are computed from.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from annotate.sim.libero import gl
+from annotate.sim.libero.mjbytes import show_visual_geoms_only
+
+AGENTVIEW = "agentview"
+WRIST = "robot0_eye_in_hand"
+GRIP_SITE = "gripper0_grip_site"
+FINGER_JOINTS = ("gripper0_finger_joint1", "gripper0_finger_joint2")
+
+
+class StateMismatch(ValueError):
+    """A stored simulator state does not fit the scene's model."""
+
+
+@dataclass(frozen=True)
+class SceneObjects:
+    """The named objects of a scene and the MuJoCo ids they own.
+
+    `names` lists movable objects first, then fixtures, each as LIBERO and the paper name them
+    (akita_black_bowl_1, plate_1, wooden_cabinet_1, ...). `geom_label[g]` is 1 + the index of the
+    object owning geom g (0: robot, table, walls), for turning a geom-id image into object labels.
+    `parts` names every body of every object (wooden_cabinet_1_cabinet_top, flat_stove_1_button)
+    for distances to the part a goal predicate is about.
+    """
+
+    names: tuple[str, ...]
+    is_fixture: tuple[bool, ...]
+    root_bodies: np.ndarray  # (K,) body id of each object
+    geom_label: np.ndarray  # (ngeom,) int32
+    visual_geoms: tuple[np.ndarray, ...]  # per object, its visual geom ids
+    parts: dict[str, np.ndarray]  # part name -> its visual geom ids
+
+
+def _subtree(parent: np.ndarray, root: int) -> np.ndarray:
+    """Body ids of `root` and all its descendants."""
+    inside = np.zeros(parent.shape[0], dtype=bool)
+    inside[root] = True
+    for body in range(root + 1, parent.shape[0]):  # MuJoCo numbers children after parents
+        if inside[parent[body]]:
+            inside[body] = True
+    return np.flatnonzero(inside)
+
+
+def scene_objects(model: Any, objects: list[str], fixtures: list[str], root_body: dict[str, int]) -> SceneObjects:
+    names = tuple(objects) + tuple(fixtures)
+    parent = np.asarray(model.body_parentid)
+    geom_body = np.asarray(model.geom_bodyid)
+    visual = np.asarray(model.geom_group) == 1
+    geom_label = np.zeros(model.ngeom, dtype=np.int32)
+    visual_geoms: list[np.ndarray] = []
+    parts: dict[str, np.ndarray] = {}
+    roots = np.array([root_body[n] for n in names], dtype=np.int64)
+    for k, name in enumerate(names):
+        bodies = _subtree(parent, int(roots[k]))
+        owned = np.isin(geom_body, bodies)
+        geom_label[owned] = k + 1
+        visual_geoms.append(np.flatnonzero(owned & visual))
+        for body in bodies:
+            body_name = model.body(int(body)).name
+            part = body_name[: -len("_main")] if body_name.endswith("_main") else body_name
+            parts[part] = np.flatnonzero((geom_body == body) & visual)
+    return SceneObjects(names, tuple([False] * len(objects) + [True] * len(fixtures)), roots, geom_label,
+                        tuple(visual_geoms), parts)
+
+
+class LiberoScene:
+    """A LIBERO task's environment, with the stored-state replay the annotation needs.
+
+    Camera observations are off (we render what we need ourselves, at the size the dataset
+    stores); the offscreen render context stays on for segmentation and, when generating
+    demos, for the RGB cameras.
+    """
+
+    def __init__(self, bddl_path: Path, control_freq: int = 20) -> None:
+        gl.configure()
+        from libero.libero.envs import OffScreenRenderEnv
+
+        self.bddl_path = Path(bddl_path)
+        self.env = OffScreenRenderEnv(
+            bddl_file_name=str(self.bddl_path), use_camera_obs=False, camera_names=[AGENTVIEW, WRIST],
+            camera_heights=128, camera_widths=128, control_freq=control_freq,
+        )
+        self.env.seed(0)
+        self.env.reset()
+        inner = self.env.env
+        self.sim = inner.sim
+        self.model = self.sim.model._model
+        self.data = self.sim.data._data
+        self.context = self.sim._render_context_offscreen
+        show_visual_geoms_only(self.context.vopt)
+        self.objects = scene_objects(self.model, list(inner.objects_dict), list(inner.fixtures_dict), inner.obj_body_id)
+        self.state_size = 1 + self.model.nq + self.model.nv
+        self.grip_site = self.sim.model.site_name2id(GRIP_SITE)
+        self.finger_qpos = np.array([self.model.jnt_qposadr[self.sim.model.joint_name2id(j)] for j in FINGER_JOINTS])
+        self.language = self.env.language_instruction
+
+    # ------------------------------------------------------------------ state
+
+    def set_state(self, state: np.ndarray) -> None:
+        """Put the simulator exactly into a stored flattened state (time, qpos, qvel)."""
+        state = np.asarray(state, dtype=np.float64)
+        if state.shape != (self.state_size,):
+            raise StateMismatch(
+                f"state has {state.shape[-1] if state.ndim else 0} values, the model of "
+                f"{self.bddl_path.name} needs 1 + nq {self.model.nq} + nv {self.model.nv} = {self.state_size}"
+            )
+        self.sim.set_state_from_flattened(state)
+        self.sim.forward()
+
+    def flat_state(self) -> np.ndarray:
+        return np.asarray(self.sim.get_state().flatten(), dtype=np.float64)
+
+    def ee_pos(self) -> np.ndarray:
+        return np.array(self.data.site_xpos[self.grip_site])
+
+    def gripper_qpos(self) -> np.ndarray:
+        return np.array(self.data.qpos[self.finger_qpos])
+
+    def object_positions(self) -> np.ndarray:
+        """(K, 3) world positions of the objects' root bodies."""
+        return np.array(self.data.xpos[self.objects.root_bodies])
+
+    def check_success(self) -> bool:
+        return bool(self.env.check_success())
+
+
+def bddl_key(text: str) -> str:
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+_SCENES: dict[str, LiberoScene] = {}
+
+
+def scene_for(bddl_text: str, bddl_path: Path | None = None) -> LiberoScene:
+    """The process's scene for a task, built on first use (keyed by the BDDL text).
+
+    `bddl_path` is used when it holds exactly `bddl_text` (LIBERO resolves nothing relative to
+    it); otherwise the text is written to a private temporary file that LIBERO can read.
+    """
+    key = bddl_key(bddl_text)
+    scene = _SCENES.get(key)
+    if scene is None:
+        if bddl_path is None or not bddl_path.is_file() or bddl_path.read_text() != bddl_text:
+            folder = Path(tempfile.gettempdir()) / f"hyt-annotate-bddl-{os.getuid()}"
+            folder.mkdir(exist_ok=True)
+            bddl_path = folder / f"{key}.bddl"
+            if not bddl_path.exists():
+                tmp = bddl_path.with_suffix(f".tmp{os.getpid()}")
+                tmp.write_text(bddl_text)
+                os.replace(tmp, bddl_path)
+        scene = LiberoScene(bddl_path)
+        _SCENES[key] = scene
+    return scene
+
+
+def cached_scenes() -> int:
+    """How many scenes this process has built (tests check that episodes reuse them)."""
+    return len(_SCENES)

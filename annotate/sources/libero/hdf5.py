@@ -1,0 +1,233 @@
+"""LIBERO's robomimic-style demo files: read both variants found in the wild, and write them.
+
+One file per task, `<task>_demo.hdf5`:
+
+    data/                      attrs (original release only): env_name, problem_info (JSON),
+                               env_args (JSON), bddl_file_name, bddl_file_content,
+                               macros_image_convention, num_demos, total
+    data/demo_<i>/             attrs: num_samples, model_file (MJCF), init_state
+        actions (T, 7)         OSC_POSE deltas + gripper (-1 open, +1 close)
+        states (T, 1+nq+nv)    flattened MuJoCo state before each action
+        robot_states (T, 9)    gripper qpos 2, eef pos 3, eef quat 4
+        rewards, dones (T,)
+        obs/agentview_rgb, obs/eye_in_hand_rgb (T, H, W, 3) uint8, stored upside down (OpenGL)
+        obs/ee_pos (T, 3), obs/ee_ori (T, 3), obs/ee_states (T, 6), obs/gripper_states (T, 2),
+        obs/joint_states (T, 7)
+
+Variants: the original release (128 px, attrs present) and OpenVLA's regenerated files (256 px,
+no-op actions removed, only successes, no `data.attrs`). Nothing here relies on the attrs.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+
+from annotate.episode import EpisodeError, check_finite
+from annotate.subset import natural_key
+
+ORIGINAL, OPENVLA = "original", "openvla"
+BASE_IMAGES = "obs/agentview_rgb"
+WRIST_IMAGES = "obs/eye_in_hand_rgb"
+PER_STEP = ("actions", "states", "robot_states", "rewards", "dones", BASE_IMAGES, WRIST_IMAGES,
+            "obs/ee_pos", "obs/ee_ori", "obs/ee_states", "obs/gripper_states", "obs/joint_states")
+
+
+@dataclass(frozen=True)
+class DemoFile:
+    """A demo file as listing sees it: its demos, attrs and image size, no arrays loaded."""
+
+    path: Path
+    demos: list[str]
+    lengths: dict[str, int]
+    attrs: dict[str, Any]
+    image_size: int | None  # side of obs/agentview_rgb (both variants store square frames)
+    variant: str
+
+
+@dataclass
+class Demo:
+    """One demonstration's arrays (images in the raw, stored orientation)."""
+
+    file: Path
+    key: str
+    actions: np.ndarray
+    states: np.ndarray
+    ee_pos: np.ndarray | None = None
+    ee_ori: np.ndarray | None = None
+    gripper_states: np.ndarray | None = None
+    agentview: np.ndarray | None = None
+    wrist: np.ndarray | None = None
+    attrs: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def num_steps(self) -> int:
+        return int(self.actions.shape[0])
+
+
+def _attr(value: Any) -> Any:
+    if isinstance(value, bytes):
+        return value.decode()
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def _open(path: Path) -> h5py.File:
+    try:
+        return h5py.File(path, "r")
+    except (OSError, ValueError) as exc:
+        raise EpisodeError(path, f"not a readable HDF5 file ({exc})") from None
+
+
+def open_file(path: Path) -> DemoFile:
+    """List a demo file's demos (EpisodeError naming the file if it is not a LIBERO demo file)."""
+    path = Path(path)
+    with _open(path) as f:
+        data = f.get("data")
+        if not isinstance(data, h5py.Group):
+            raise EpisodeError(path, "no 'data' group (not a LIBERO / robomimic demo file)")
+        demos = sorted((k for k in data.keys() if k.startswith("demo_") and isinstance(data[k], h5py.Group)), key=natural_key)
+        if not demos:
+            raise EpisodeError(path, "no data/demo_* groups")
+        attrs = {k: _attr(v) for k, v in data.attrs.items()}
+        lengths = {k: int(data[k]["actions"].shape[0]) if "actions" in data[k] else 0 for k in demos}
+        size = None
+        images = data[demos[0]].get(BASE_IMAGES)
+        if isinstance(images, h5py.Dataset) and images.ndim == 4:
+            size = int(images.shape[1])
+    return DemoFile(path, demos, lengths, attrs, size, ORIGINAL if attrs else OPENVLA)
+
+
+def problem_info(attrs: dict[str, Any]) -> dict[str, Any]:
+    raw = attrs.get("problem_info")
+    if isinstance(raw, str):
+        try:
+            info = json.loads(raw)
+            return info if isinstance(info, dict) else {}
+        except json.JSONDecodeError:
+            return {}
+    return {}
+
+
+def read_demo(path: Path, key: str, images: bool = True) -> Demo:
+    """One demo, checked: required keys, one length for every per-step array, finite values."""
+    path = Path(path)
+    where = f"{path}"
+    with _open(path) as f:
+        group = f.get(f"data/{key}")
+        if not isinstance(group, h5py.Group):
+            raise EpisodeError(where, f"no group data/{key}")
+        required = ["actions", "states"] + ([BASE_IMAGES] if images else [])
+        missing = [k for k in required if not isinstance(group.get(k), h5py.Dataset)]
+        if missing:
+            hint = " (use --images none to annotate without images)" if BASE_IMAGES in missing else ""
+            raise EpisodeError(where, f"data/{key} is missing {', '.join(missing)}{hint}")
+        lengths = {k: int(group[k].shape[0]) for k in PER_STEP if isinstance(group.get(k), h5py.Dataset) and group[k].ndim > 0}
+        if len(set(lengths.values())) > 1:
+            listing = ", ".join(f"{k} {n}" for k, n in lengths.items())
+            raise EpisodeError(where, f"data/{key}: per-step arrays have different lengths ({listing})")
+        actions = np.asarray(group["actions"][()], dtype=np.float64)
+        states = np.asarray(group["states"][()], dtype=np.float64)
+        if actions.ndim != 2 or actions.shape[1] != 7:
+            raise EpisodeError(where, f"data/{key}/actions has shape {actions.shape}, expected (T, 7)")
+        if states.ndim != 2:
+            raise EpisodeError(where, f"data/{key}/states has shape {states.shape}, expected (T, 1+nq+nv)")
+        if actions.shape[0] < 2:
+            raise EpisodeError(where, f"data/{key} has {actions.shape[0]} steps; need at least 2")
+        check_finite(f"data/{key}/actions", where, actions)
+        check_finite(f"data/{key}/states", where, states)
+        demo = Demo(path, key, actions, states, attrs={k: _attr(v) for k, v in group.attrs.items()})
+        for name, attr, width in (("obs/ee_pos", "ee_pos", 3), ("obs/ee_ori", "ee_ori", 3), ("obs/gripper_states", "gripper_states", 2)):
+            ds = group.get(name)
+            if isinstance(ds, h5py.Dataset):
+                arr = np.asarray(ds[()], dtype=np.float64)
+                if arr.ndim != 2 or arr.shape[1] != width:
+                    raise EpisodeError(where, f"data/{key}/{name} has shape {arr.shape}, expected (T, {width})")
+                check_finite(f"data/{key}/{name}", where, arr)
+                setattr(demo, attr, arr)
+        if images:
+            demo.agentview = _images(group, BASE_IMAGES, key, where)
+            if isinstance(group.get(WRIST_IMAGES), h5py.Dataset):
+                demo.wrist = _images(group, WRIST_IMAGES, key, where)
+    return demo
+
+
+def _images(group: h5py.Group, name: str, key: str, where: str) -> np.ndarray:
+    arr = group[name][()]
+    if arr.dtype != np.uint8 or arr.ndim != 4 or arr.shape[3] != 3 or arr.shape[1] != arr.shape[2]:
+        raise EpisodeError(where, f"data/{key}/{name} is {arr.dtype} {arr.shape}, expected uint8 (T, H, H, 3)")
+    return arr
+
+
+def signature(path: Path) -> str:
+    st = Path(path).stat()
+    return f"{st.st_size}-{st.st_mtime_ns}"
+
+
+# --------------------------------------------------------------------------- writing
+
+
+@dataclass
+class DemoRecord:
+    """A demo to write: per-step arrays (images raw, as LIBERO stores them) and its attrs."""
+
+    actions: np.ndarray
+    states: np.ndarray
+    robot_states: np.ndarray
+    ee_pos: np.ndarray
+    ee_ori: np.ndarray
+    gripper_states: np.ndarray
+    joint_states: np.ndarray
+    agentview: np.ndarray
+    wrist: np.ndarray
+    rewards: np.ndarray
+    dones: np.ndarray
+    model_file: str
+    init_state: np.ndarray
+
+
+def write_file(path: Path, demos: list[DemoRecord], variant: str, data_attrs: dict[str, Any] | None = None,
+               compression: str | None = "gzip") -> None:
+    """Write a LIBERO demo file (atomically). `variant` original writes `data_attrs`; openvla none."""
+    if variant not in (ORIGINAL, OPENVLA):
+        raise ValueError(f"variant must be {ORIGINAL!r} or {OPENVLA!r}, got {variant!r}")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    opts = {"compression": compression, "compression_opts": 4} if compression == "gzip" else {}
+    with h5py.File(tmp, "w") as f:
+        data = f.create_group("data")
+        total = 0
+        for i, d in enumerate(demos):
+            g = data.create_group(f"demo_{i}")
+            g.attrs["num_samples"] = int(d.actions.shape[0])
+            if variant == ORIGINAL:
+                g.attrs["model_file"] = d.model_file
+                g.attrs["init_state"] = d.init_state
+            g.create_dataset("actions", data=d.actions.astype(np.float64))
+            g.create_dataset("states", data=d.states.astype(np.float64))
+            g.create_dataset("robot_states", data=d.robot_states.astype(np.float64))
+            g.create_dataset("rewards", data=d.rewards.astype(np.uint8))
+            g.create_dataset("dones", data=d.dones.astype(np.uint8))
+            obs = g.create_group("obs")
+            obs.create_dataset("agentview_rgb", data=d.agentview, chunks=(1, *d.agentview.shape[1:]), **opts)
+            obs.create_dataset("eye_in_hand_rgb", data=d.wrist, chunks=(1, *d.wrist.shape[1:]), **opts)
+            obs.create_dataset("ee_pos", data=d.ee_pos.astype(np.float64))
+            obs.create_dataset("ee_ori", data=d.ee_ori.astype(np.float64))
+            obs.create_dataset("ee_states", data=np.concatenate([d.ee_pos, d.ee_ori], axis=1).astype(np.float64))
+            obs.create_dataset("gripper_states", data=d.gripper_states.astype(np.float64))
+            obs.create_dataset("joint_states", data=d.joint_states.astype(np.float64))
+            total += int(d.actions.shape[0])
+        if variant == ORIGINAL:
+            for k, v in (data_attrs or {}).items():
+                data.attrs[k] = v
+            data.attrs["num_demos"] = len(demos)
+            data.attrs["total"] = total
+    os.replace(tmp, path)
