@@ -16,6 +16,7 @@ import typer
 
 from annotate import __version__
 from annotate.commands.clevrskills import clevrskills_app
+from annotate.commands.libero import libero_app
 from annotate.commands.validate import validate
 
 app = typer.Typer(
@@ -33,6 +34,7 @@ app = typer.Typer(
     ),
 )
 app.add_typer(clevrskills_app, name="clevrskills")
+app.add_typer(libero_app, name="libero")
 app.command(epilog="Example:\n\n  annotate validate runs/cs3000")(validate)
 
 

@@ -87,6 +87,8 @@ def to_arrow(values: Any, field: pa.Field) -> pa.Array:
         return pa.FixedSizeListArray.from_arrays(flat, t.list_size, mask=mask)
     if pa.types.is_string(t):
         return pa.array(values, type=t, from_pandas=False)
+    if pa.types.is_list(t) or pa.types.is_struct(t):  # boxes, points: one Python list per row
+        return values if isinstance(values, pa.Array) and values.type == t else pa.array(list(values), type=t)
     return pa.array(np.asarray(values), type=t)
 
 

@@ -97,3 +97,16 @@ def displacement_to_segment_end(
         raise ValueError("segments must tile the steps 0..T without gaps")
     end_of_step = np.repeat(stops, stops - starts)
     return positions[end_of_step] - positions[:num_steps]
+
+
+def displacement_over_horizon(positions: np.ndarray, horizon: int) -> np.ndarray:
+    """d[t] = positions[min(t + horizon, N - 1)] - positions[t] for each of N positions.
+
+    The ECoT-style per-step motion primitive: where the end effector goes over the next
+    `horizon` steps (clipped at the end of the episode, so the last steps read as stopping).
+    """
+    positions = np.asarray(positions, dtype=np.float64)
+    if horizon < 1:
+        raise ValueError(f"the motion horizon must be at least 1 step, got {horizon}")
+    ahead = np.minimum(np.arange(positions.shape[0]) + horizon, positions.shape[0] - 1)
+    return positions[ahead] - positions

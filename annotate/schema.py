@@ -21,6 +21,8 @@ from annotate.resources import resource_dir
 IMAGE_TYPE = pa.struct([("bytes", pa.binary()), ("path", pa.string())])
 # Labelled 2D boxes in pixels of the stored image: [{name, bbox: [x1, y1, x2, y2]}, ...].
 BOXES_TYPE = pa.list_(pa.struct([("name", pa.string()), ("bbox", pa.list_(pa.int32(), 4))]))
+# Named 3D points in metres, world frame: [{name, xyz: [x, y, z]}, ...].
+POINTS_TYPE = pa.list_(pa.struct([("name", pa.string()), ("xyz", pa.list_(pa.float32(), 3))]))
 _SCALARS: dict[str, pa.DataType] = {
     "float32": pa.float32(),
     "float64": pa.float64(),
@@ -88,6 +90,8 @@ def arrow_type(type_str: str, dims: dict[str, int]) -> pa.DataType:
         return IMAGE_TYPE
     if type_str == "boxes":
         return BOXES_TYPE
+    if type_str == "points":
+        return POINTS_TYPE
     if type_str in _SCALARS:
         return _SCALARS[type_str]
     m = _LIST_RE.match(type_str)

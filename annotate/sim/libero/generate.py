@@ -25,7 +25,8 @@ import numpy as np
 
 from annotate.dataset import atomic_write_json
 from annotate.sim.libero.labels import mask_boxes
-from annotate.sim.libero.policy import PoseController, Rollout, rotation_vector, run_script, script_for
+from annotate.sim.libero.policy import PoseController, Rollout, run_script, script_for
+from annotate.sim.libero.rotations import quaternion_xyzw, rotation_vector
 from annotate.sim.libero.render import Renderer
 from annotate.sim.libero.scene import AGENTVIEW, WRIST, LiberoScene, scene_for
 from annotate.sources.libero import hdf5
@@ -127,7 +128,7 @@ def rollout_demo(scene: LiberoScene, init_state: np.ndarray, size: int, variant:
         rec["ee_ori"].append(rotation_vector(rot))
         rec["grip"].append(scene.gripper_qpos())
         rec["joints"].append(np.array(scene.data.qpos[joint_adr]))
-        rec["quat"].append(_site_quat(rot))
+        rec["quat"].append(quaternion_xyzw(rot))
         rec["agent"].append(agent.rgb())
         rec["wrist"].append(wrist.rgb())
         boxes, visible = mask_boxes(agent.geom_ids(), scene.objects)
@@ -182,15 +183,6 @@ def rollout_demo(scene: LiberoScene, init_state: np.ndarray, size: int, variant:
         "gripper_pixel_frame": "upright (row, col), robosuite.utils.camera_utils.project_points_from_world_to_camera",
     }
     return GeneratedDemo(record_, phases, subtasks, truth, -1, rollout.steps), rollout
-
-
-def _site_quat(rot: np.ndarray) -> np.ndarray:
-    """(x, y, z, w) quaternion of a rotation matrix (robosuite's eef quat order)."""
-    import mujoco
-
-    q = np.zeros(4)
-    mujoco.mju_mat2Quat(q, rot.reshape(-1))
-    return np.array([q[1], q[2], q[3], q[0]])
 
 
 def data_attrs(scene: LiberoScene, suite: str, name: str, bddl_path: Path, size: int) -> dict[str, Any]:

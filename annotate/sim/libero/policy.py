@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from annotate.sim.libero.camera import box_corners
+from annotate.sim.libero.rotations import rotation_vector
 from annotate.sim.libero.scene import LiberoScene
 from annotate.sources.libero import phrasing
 from annotate.sources.libero.bddl import Task, resolve_region
@@ -27,20 +28,11 @@ from annotate.sources.libero.bddl import Task, resolve_region
 OPEN, CLOSE = -1.0, 1.0
 POS_SCALE = 0.05  # metres per unit action (OSC_POSE output_max)
 ROT_SCALE = 0.5  # radians per unit action
+GRIPPER_STILL = 5e-4  # metres of finger opening per step under which the fingers count as still
 
 
 class ScriptError(ValueError):
     """The task has a goal the scripted policy cannot perform."""
-
-
-def rotation_vector(rot: np.ndarray) -> np.ndarray:
-    """Axis * angle of a rotation matrix (angles below pi)."""
-    cos = np.clip((np.trace(rot) - 1.0) / 2.0, -1.0, 1.0)
-    angle = float(np.arccos(cos))
-    skew = np.array([rot[2, 1] - rot[1, 2], rot[0, 2] - rot[2, 0], rot[1, 0] - rot[0, 1]])
-    if angle < 1e-8:
-        return skew / 2.0
-    return skew * (angle / (2.0 * np.sin(angle)))
 
 
 @dataclass(frozen=True)
@@ -140,7 +132,7 @@ def pick_and_place(scene: LiberoScene, task: Task, obj: str, target: str, relati
         # Fingers close along world y: a wide object is taken by its rim on the side facing +y,
         # a narrow one across its body.
         offset = np.array([0.0, max(half_y - 0.012, 0.0) if half_y > 0.035 else 0.0, 0.0])
-        depth = 0.02 if half_y > 0.035 else min(0.03, (hi[2] - lo[2]) / 2.0)
+        depth = 0.025 if half_y > 0.035 else min(0.03, (hi[2] - lo[2]) / 2.0)
         state["offset"] = offset
         state["bottom_to_grasp"] = np.array([0.0, 0.0, hi[2] - depth - lo[2]])
         return np.array([center[0], center[1], hi[2] - depth]) + offset
@@ -228,7 +220,7 @@ def _waypoint_actions(scene: LiberoScene, ctl: PoseController, wp: Waypoint, tar
     for n in range(wp.max_steps // 4):
         q = scene.gripper_qpos()
         width = float(q[0] - q[1])
-        if n >= 3 and previous is not None and abs(width - previous) < 2e-4:
+        if n >= 3 and previous is not None and abs(width - previous) < GRIPPER_STILL:
             return
         previous = width
         yield still.copy()

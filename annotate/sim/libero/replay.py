@@ -15,6 +15,7 @@ import numpy as np
 from annotate.sim.libero.camera import Camera
 from annotate.sim.libero.labels import GeomSet, distances, mask_boxes, projected_boxes
 from annotate.sim.libero.render import Renderer
+from annotate.sim.libero.rotations import rotation_vector
 from annotate.sim.libero.scene import AGENTVIEW, LiberoScene
 
 
@@ -32,6 +33,7 @@ class ReplayLabels:
     visible: np.ndarray  # (T, K) bool
     gripper_px: np.ndarray  # (T, 2) float64 continuous (col, row)
     ee_pos: np.ndarray  # (T, 3)
+    ee_ori: np.ndarray  # (T, 3) axis-angle of the grip site
     gripper_qpos: np.ndarray  # (T, 2)
     object_pos: np.ndarray  # (T, K, 3)
     distances: np.ndarray  # (T, K) gripper to each object's nearest geom box, metres
@@ -78,6 +80,7 @@ class Replayer:
         boxes = np.zeros((t, k, 4), dtype=np.int32)
         visible = np.zeros((t, k), dtype=bool)
         ee = np.zeros((t, 3))
+        ori = np.zeros((t, 3))
         qpos = np.zeros((t, 2))
         obj = np.zeros((t, k, 3))
         dist = np.zeros((t, k))
@@ -90,10 +93,11 @@ class Replayer:
                 camera = self.camera()
             boxes[i], visible[i] = self.step_labels(camera)
             ee[i] = scene.ee_pos()
+            ori[i] = rotation_vector(data.site_xmat[scene.grip_site])
             qpos[i] = scene.gripper_qpos()
             obj[i] = scene.object_positions()
             xpos, xmat = np.asarray(data.geom_xpos), np.asarray(data.geom_xmat)
             dist[i] = distances(ee[i], self.aabb, xpos, xmat, self.object_geoms)
             pdist[i] = distances(ee[i], self.aabb, xpos, xmat, self.part_geoms)
         pixels = camera.project(ee)[0] if camera is not None else np.zeros((0, 2))
-        return ReplayLabels(self.objects.names, boxes, visible, pixels, ee, qpos, obj, dist, self.part_names, pdist)
+        return ReplayLabels(self.objects.names, boxes, visible, pixels, ee, ori, qpos, obj, dist, self.part_names, pdist)

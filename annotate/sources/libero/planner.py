@@ -30,6 +30,11 @@ class PlanningInput:
     steps: list[StepEntry]  # one per timestep of the episode
     goal: list[tuple[str, ...]]  # BDDL goal predicates, e.g. ("On", "akita_black_bowl_1", "plate_1")
     gripper_events: list[tuple[int, str]] = field(default_factory=list)  # (step, "close" | "open")
+    # Added for the grounded planner (the LLM planner may ignore them); all per timestep.
+    gripper_spans: list[tuple[int, int, str]] = field(default_factory=list)  # [start, stop) the fingers close / open
+    ee_positions: list[tuple[float, float, float]] = field(default_factory=list)  # gripper position, world frame, metres
+    distances: dict[str, list[float]] = field(default_factory=dict)  # gripper -> each object and object part, metres
+    bddl: str = ""  # the task's BDDL text (object categories and regions, for wording)
 
 
 @dataclass(frozen=True)
@@ -45,6 +50,7 @@ class Plan:
     reasoning: list[str]  # the SUBTASK REASONING sentence of each subtask
     source: str  # "grounded" or "llm"
     provenance: dict[str, Any] = field(default_factory=dict)  # model id, backend, prompt hash, attempts, fallback reason
+    kinds: list[str] = field(default_factory=list)  # optional: move | pick | carry | place | release | push | turn per subtask
 
 
 class Planner(Protocol):

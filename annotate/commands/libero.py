@@ -1,0 +1,162 @@
+"""`annotate libero`: LIBERO demo files -> the paper's LIBERO CoT per step; `annotate libero generate`."""
+
+from __future__ import annotations
+
+import shlex
+import sys
+from enum import Enum
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from annotate.commands.common import Images, console, default_workers, fail
+from annotate.sources.libero.orientation import Orientation
+
+libero_app = typer.Typer(
+    help="Annotate LIBERO demos (robomimic-style HDF5, original or OpenVLA variant) with the HyT paper's CoT.",
+    rich_markup_mode="rich",
+)
+
+
+class Boxes(str, Enum):
+    segmentation = "segmentation"
+    projection = "projection"
+
+
+class Variant(str, Enum):
+    original = "original"
+    openvla = "openvla"
+
+
+@libero_app.callback(
+    invoke_without_command=True,
+    epilog=(
+        "Examples:\n\n"
+        "  annotate libero                                              # bundled data_samples/libero\n\n"
+        "  annotate libero --input /data/libero_spatial --out runs/spatial --workers 4\n\n"
+        "  annotate libero --input /data/libero_spatial_no_noops --suite libero_spatial --out runs/spatial_ovla\n\n"
+        "  annotate libero --input demos/ --boxes projection --images none   # labels only, no render\n\n"
+        "  annotate libero generate --suite libero_spatial --task 0 --demos 5 --out demos/\n\n"
+        "Every stored state is replayed in the LIBERO simulator (one scene per task per worker) for the\n"
+        "object boxes and gripper pixel; the plan comes from the task's BDDL goal (--llm none). Frames,\n"
+        "boxes and pixels share one orientation (--image-orientation; default openvla = raw[::-1, ::-1],\n"
+        "the orientation OpenVLA and ECoT use). A killed run resumes when the same command is run again."
+    ),
+)
+def libero(
+    ctx: typer.Context,
+    input: Annotated[Optional[Path], typer.Option("--input", "-i", help="A LIBERO *_demo.hdf5 file or a folder searched recursively. Default: the bundled sample.")] = None,
+    out: Annotated[Optional[Path], typer.Option("--out", "-o", help="Output dataset folder. Default: ./annotations/libero.")] = None,
+    suite: Annotated[Optional[str], typer.Option(help="Suite of the input's tasks (libero_spatial, libero_object, libero_goal, libero_10, libero_90) for files without data attrs. Default: from the folder name, else any standard suite holding the task.")] = None,
+    llm: Annotated[str, typer.Option(help="Planner: 'none' = the grounded planner (BDDL goal + gripper evidence, no model).")] = "none",
+    demos: Annotated[Optional[int], typer.Option(help="Annotate a deterministic subset of N demos (equal shares per task). Default: all.")] = None,
+    seed: Annotated[int, typer.Option(help="Seed of the --demos subset.")] = 0,
+    workers: Annotated[int, typer.Option(help="Worker processes; each builds a task's scene once (the output is identical for any number).")] = default_workers(),
+    images: Annotated[Images, typer.Option(help="jpeg: store the agentview and wrist frames per step; none: labels only.")] = Images.jpeg,
+    image_orientation: Annotated[Orientation, typer.Option(help="openvla: raw[::-1, ::-1] (OpenVLA / ECoT); upright: raw[::-1]; raw: as stored (upside down). Boxes and gripper pixel follow it.")] = Orientation.openvla,
+    boxes: Annotated[Boxes, typer.Option(help="segmentation: tight boxes of the visible pixels (one render per step); projection: projected geom boxes, no render (faster, looser, ignores occlusion).")] = Boxes.segmentation,
+    motion_horizon: Annotated[int, typer.Option(help="Steps ahead the MOVE primitive looks (ECoT uses a few steps).")] = 5,
+    close_cm: Annotated[float, typer.Option(help="Under this displacement over the horizon the hand counts as still ('stop').")] = 1.0,
+    axis_cm: Annotated[float, typer.Option(help="An axis gets a word (forward/backward, left/right, up/down) when its displacement passes this.")] = 1.0,
+    file_mb: Annotated[float, typer.Option(help="Start a new data file once one passes this size (LeRobot's data_files_size_in_mb).")] = 100.0,
+    overwrite: Annotated[bool, typer.Option(help="Replace a dataset already in --out.")] = False,
+    quiet: Annotated[bool, typer.Option(help="No progress bar.")] = False,
+) -> None:
+    """Annotate LIBERO demos: simulator replay for boxes and gripper pixels, grounded plan, the paper's CoT."""
+    if ctx.invoked_subcommand is not None:
+        return
+    from annotate.motion import MotionThresholds
+    from annotate.pipeline import UsageError, print_summary, run
+    from annotate.resources import resource_dir
+    from annotate.sources.libero import source
+    from annotate.subset import SubsetTooLarge, select
+
+    if llm != "none":
+        fail(f"--llm {llm!r} is not available in this build; use --llm none (the grounded planner)")
+    if motion_horizon < 1:
+        fail("--motion-horizon must be at least 1")
+    input_path = (input or resource_dir("data_samples") / "libero").resolve()
+    out_path = (out or Path("annotations") / "libero").resolve()
+    try:
+        thresholds = MotionThresholds(close_cm=close_cm, axis_cm=axis_cm)
+        if suite is not None:
+            from annotate.sources.libero.tasks import suites
+
+            if suite not in suites():
+                fail(f"--suite {suite!r} is not a LIBERO suite; known: libero_spatial, libero_object, libero_goal, libero_10, libero_90, ...")
+        refs, listing_rejects, sizes = source.list_episodes(input_path, suite)
+    except (ValueError, FileNotFoundError, ImportError) as exc:
+        fail(str(exc))
+    if not refs:
+        fail(f"no usable LIBERO demo files (*.hdf5) under {input_path}"
+             + (f" ({len(listing_rejects)} rejected, e.g. {listing_rejects[0]['file']}: {listing_rejects[0]['reason']})" if listing_rejects else ""))
+    if images is Images.jpeg and not sizes:
+        fail(f"the demos under {input_path} store no obs/agentview_rgb frames; use --images none for labels only")
+    image_size = int(max(sizes, key=lambda s: sizes[s])) if sizes else 128
+    try:
+        selected = select(refs, demos, seed)
+    except SubsetTooLarge as exc:
+        fail(f"{exc} under {input_path}")
+    options = source.LiberoOptions(images=images.value, orientation=image_orientation, boxes=boxes.value,
+                                   horizon=motion_horizon, thresholds=thresholds, image_size=image_size, suite=suite)
+    try:
+        summary = run(
+            source.source_spec(options), selected, out_path, workers=workers, listed=len(refs) + len(listing_rejects),
+            listing_rejects=listing_rejects, selection={"demos": demos, "seed": seed}, input_path=input_path,
+            command=shlex.join(["annotate", *sys.argv[1:]]), file_mb=file_mb, overwrite=overwrite,
+            console=console, progress=not quiet,
+        )
+    except UsageError as exc:
+        fail(str(exc))
+    print_summary(summary, console)
+    raise typer.Exit(summary.exit_code)
+
+
+@libero_app.command(
+    epilog=(
+        "Examples:\n\n"
+        "  annotate libero generate --suite libero_spatial --task 0 --demos 5 --out demos/\n\n"
+        "  annotate libero generate --suite libero_goal --task 8 --demos 2 --variant openvla --out demos_ovla/\n\n"
+        "Writes <task>_demo.hdf5 (only successful demos) and <task>_demo.phases.json (the scripted phases,\n"
+        "the subtask each belongs to, and the simulator's boxes and gripper pixel per step: the ground\n"
+        "truth benchmarks/bench_libero.py scores the annotation against)."
+    ),
+)
+def generate(
+    suite: Annotated[str, typer.Option(help="LIBERO suite, e.g. libero_spatial, libero_goal.")],
+    task: Annotated[int, typer.Option(help="Task index within the suite (LIBERO's benchmark order).")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Folder for <task>_demo.hdf5 and its phases file.")],
+    demos: Annotated[int, typer.Option(help="Successful demos to write.")] = 1,
+    variant: Annotated[Variant, typer.Option(help="original: 128 px with data attrs; openvla: 256 px, no-op steps removed, no attrs.")] = Variant.original,
+    image_size: Annotated[Optional[int], typer.Option(help="Frame side in pixels. Default: 128 original, 256 openvla.")] = None,
+    first_init: Annotated[int, typer.Option(help="First of the task's benchmark initial states to start from.")] = 0,
+    max_attempts: Annotated[Optional[int], typer.Option(help="Initial states to try at most. Default: 3 x --demos.")] = None,
+) -> None:
+    """Scripted waypoint demos of a LIBERO task, in LIBERO's own HDF5 format."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from annotate.sim.libero.generate import GenerateOptions
+    from annotate.sim.libero.generate import generate as run_generate
+    from annotate.sim.libero.policy import ScriptError
+
+    if demos < 1:
+        fail("--demos must be at least 1")
+    if image_size is not None and image_size < 16:
+        fail("--image-size must be at least 16")
+    options = GenerateOptions(suite=suite, task=task, demos=demos, out=out, variant=variant.value,
+                              image_size=image_size, max_attempts=max_attempts, first_init=first_init)
+    columns = [TextColumn("[bold]generate"), BarColumn(), MofNCompleteColumn(), TextColumn("attempts {task.fields[attempts]}"),
+               TimeElapsedColumn()]
+    try:
+        with Progress(*columns, console=console) as bar:
+            job = bar.add_task("generate", total=demos, attempts=0)
+            report = run_generate(options, lambda attempts, kept, ok: bar.update(job, completed=kept, attempts=attempts))
+    except (ValueError, ScriptError) as exc:
+        fail(str(exc))
+    if report.kept == 0:
+        console.print(f"[bold red]error:[/] no attempt succeeded ({report.attempts} tried, initial states {report.failed_inits}); nothing written")
+        raise typer.Exit(3)
+    console.print(f"wrote {report.kept} demo(s) to {report.file}\n  phases and simulator truth: {report.phases_file}\n"
+                  f"  {report.attempts} attempt(s), {len(report.failed_inits)} failed, {report.steps} steps, {report.seconds:.0f} s")
+    raise typer.Exit(0 if report.kept == demos else 3)

@@ -1,0 +1,308 @@
+"""`annotate libero`: LIBERO demo files -> the paper's LIBERO CoT on every step.
+
+Per episode: read the demo (either variant) -> find its task's BDDL -> set every stored state
+in the task's scene (built once per task per worker) and read the boxes, gripper pixel,
+distances and positions -> motion primitives and gripper spans -> a Plan from the planner
+(grounded by default; any `Planner` can be passed in) -> segments -> one CoT per step.
+
+Alignment: row t pairs states[t] (and the frames, boxes and gripper pixel rendered from it)
+with actions[t]. LIBERO files store no observation after the last action, so the motion of the
+last steps is measured up to the last stored state.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from annotate.episode import AnnotatedEpisode, EpisodeError, EpisodeRef, Segment
+from annotate.motion import MotionThresholds
+from annotate.sources.libero import cot, hdf5, tasks
+from annotate.sources.libero.grounded import GroundedPlanner
+from annotate.sources.libero.orientation import Orientation, orient_boxes, orient_images, orient_points
+from annotate.sources.libero.planner import Plan, Planner, PlanningInput, StepEntry
+from annotate.sources.libero.primitives import Primitives, finger_opening, motion_primitives
+from annotate.thoughts import task_prompt
+from annotate.video import jpeg_bytes
+
+NAME = "libero"
+FPS = 20
+ROBOT_TYPE = "panda"
+STATE_NAMES = ["eef_x", "eef_y", "eef_z", "eef_ax", "eef_ay", "eef_az", "gripper_left", "gripper_right"]
+ACTION_NAMES = ["dx", "dy", "dz", "drx", "dry", "drz", "gripper"]
+EPISODE_FIELDS = ["source_key", "task_group", "num_objects", "success", "num_subtasks", "source_fingerprint",
+                  "suite", "variant", "plan_source", "planner"]
+# Replayed and stored end-effector positions may differ by float noise; beyond this the states
+# belong to another model (wrong task or BDDL) and the labels would be wrong.
+EE_MISMATCH_M = 0.01
+MOVING_KINDS = ("move", "carry")
+
+
+@dataclass(frozen=True)
+class LiberoOptions:
+    images: str = "jpeg"  # jpeg | none
+    orientation: Orientation = Orientation.openvla
+    boxes: str = "segmentation"  # segmentation | projection
+    horizon: int = 5
+    thresholds: MotionThresholds = MotionThresholds()
+    image_size: int = 128  # the input's stored frame size; episodes of another size are rejected
+    suite: str | None = None
+    planner: Planner = field(default_factory=GroundedPlanner)
+    min_box_pixels: int = 1
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"images": self.images, "image_orientation": Orientation(self.orientation).value, "boxes": self.boxes,
+                "motion_horizon": self.horizon, "close_cm": self.thresholds.close_cm, "axis_cm": self.thresholds.axis_cm,
+                "image_size": self.image_size, "suite": self.suite,
+                "planner": getattr(self.planner, "name", type(self.planner).__name__),
+                "min_box_pixels": self.min_box_pixels}
+
+
+# --------------------------------------------------------------------------- listing
+
+
+def list_episodes(root: Path, suite: str | None = None) -> tuple[list[EpisodeRef], list[dict[str, str]], dict[str, int]]:
+    """Every demo of every *.hdf5 under `root` (recursively) as cheap refs, listing rejects, and
+    how many demos store each image size."""
+    root = Path(root)
+    if not root.exists():
+        raise FileNotFoundError(f"--input {root} does not exist")
+    files = [root] if root.is_file() else sorted(p for p in root.rglob("*") if p.suffix in (".hdf5", ".h5") and p.is_file())
+    refs: list[EpisodeRef] = []
+    rejects: list[dict[str, str]] = []
+    sizes: dict[str, int] = {}
+    for path in files:
+        rel = path.name if root.is_file() else path.relative_to(root).as_posix()
+        try:
+            listing = hdf5.open_file(path)
+            resolved = tasks.resolve(path, listing.attrs, suite)
+        except EpisodeError as exc:
+            rejects.append({"episode": rel, "file": exc.file, "reason": exc.reason})
+            continue
+        sig = hdf5.signature(path)
+        n_objects = len(resolved.task.scene_objects)
+        for demo in listing.demos:
+            refs.append(EpisodeRef(NAME, f"{rel}/{demo}", path, resolved.name, n_objects, f"{sig}-{demo}"))
+        if listing.image_size is not None:
+            sizes[str(listing.image_size)] = sizes.get(str(listing.image_size), 0) + len(listing.demos)
+    return refs, rejects, sizes
+
+
+# --------------------------------------------------------------------------- replay (per process caches)
+
+_REPLAYERS: dict[tuple[str, int, str, int], Any] = {}
+
+
+def replayer_for(resolved: tasks.ResolvedTask, size: int, boxes: str, min_pixels: int) -> Any:
+    """The worker's replayer for a task (its scene is built once per task per process)."""
+    from annotate.sim.libero.replay import BoxMode, Replayer
+    from annotate.sim.libero.scene import bddl_key, scene_for
+
+    key = (bddl_key(resolved.bddl_text), size, boxes, min_pixels)
+    rep = _REPLAYERS.get(key)
+    if rep is None:
+        scene = scene_for(resolved.bddl_text, resolved.bddl_path)
+        rep = Replayer(scene, size, BoxMode(boxes), min_pixels)
+        _REPLAYERS[key] = rep
+    return rep
+
+
+# --------------------------------------------------------------------------- planning
+
+
+def planning_input(resolved: tasks.ResolvedTask, labels: Any, prims: Primitives) -> PlanningInput:
+    """What a planner (grounded or LLM) gets about one replayed episode."""
+    names = list(labels.names)
+    nearest = labels.nearest
+    steps = [StepEntry(i, str(prims.text[i]), names[int(nearest[i])]) for i in range(len(nearest))]
+    dist = {n: labels.distances[:, k].round(4).tolist() for k, n in enumerate(names)}
+    for k, p in enumerate(labels.part_names):
+        dist.setdefault(p, labels.part_distances[:, k].round(4).tolist())
+    return PlanningInput(
+        instruction=resolved.task.language,
+        objects=names,
+        steps=steps,
+        goal=list(resolved.task.goal),
+        gripper_events=[(s.start, s.kind) for s in prims.spans],
+        gripper_spans=[(s.start, s.stop, s.kind) for s in prims.spans],
+        ee_positions=[tuple(map(float, p)) for p in labels.ee_pos.round(5)],
+        distances=dist,
+        bddl=resolved.bddl_text,
+    )
+
+
+def check_plan(plan: Plan, num_steps: int, file: Path) -> None:
+    """The Plan contract's invariants; a planner that breaks them rejects the episode."""
+    n = len(plan.subtasks)
+    problems = []
+    if n < 1 or len(plan.starts) != n or len(plan.reasoning) != n:
+        problems.append(f"{n} subtasks, {len(plan.starts)} starts, {len(plan.reasoning)} reasonings")
+    elif plan.starts[0] != 0 or any(b <= a for a, b in zip(plan.starts, plan.starts[1:])) or plan.starts[-1] >= num_steps:
+        problems.append(f"starts {plan.starts} are not strictly increasing from 0 below {num_steps}")
+    if plan.kinds and len(plan.kinds) != n:
+        problems.append(f"{len(plan.kinds)} kinds for {n} subtasks")
+    if any(not s.strip() for s in plan.subtasks):
+        problems.append("an empty subtask")
+    if problems:
+        raise EpisodeError(file, f"the {plan.source} planner returned an invalid plan: {'; '.join(problems)}")
+
+
+def infer_kind(text: str) -> str:
+    """A subtask kind from its words, for plans that do not give kinds (e.g. an LLM's)."""
+    t = text.lower()
+    for kind, words in (("pick", ("pick", "grasp", "grab")), ("place", ("place", "put", "drop", "lower")),
+                        ("release", ("release", "let go")), ("push", ("push",)), ("turn", ("turn", "rotate")),
+                        ("carry", ("carry", "pull", "lift", "bring", "transport")), ("move", ("move", "go", "reach", "approach", "locate", "position"))):
+        if any(w in t for w in words):
+            return kind
+    return "move"
+
+
+def plan_segments(plan: Plan, num_steps: int) -> list[Segment]:
+    kinds = plan.kinds or [infer_kind(s) for s in plan.subtasks]
+    stops = list(plan.starts[1:]) + [num_steps]
+    return [Segment(start=a, stop=b, kind=k, text=s, moving=k in MOVING_KINDS, label=plan.source)
+            for a, b, k, s in zip(plan.starts, stops, kinds, plan.subtasks)]
+
+
+# --------------------------------------------------------------------------- one episode
+
+
+def annotate_episode(ref: EpisodeRef, options: LiberoOptions) -> AnnotatedEpisode:
+    path = ref.path
+    demo_key = ref.key.rsplit("/", 1)[-1]
+    listing = hdf5.open_file(path)
+    resolved = tasks.resolve(path, listing.attrs, options.suite)
+    with_images = options.images == "jpeg"
+    demo = hdf5.read_demo(path, demo_key, images=with_images)
+    if with_images and demo.agentview is not None and demo.agentview.shape[1] != options.image_size:
+        raise EpisodeError(path, f"data/{demo_key} stores {demo.agentview.shape[1]} px frames, the run writes "
+                                 f"{options.image_size} px (annotate files of one size per --out)")
+    try:
+        rep = replayer_for(resolved, options.image_size, options.boxes, options.min_box_pixels)
+    except Exception as exc:  # LIBERO raises assorted errors for scenes it cannot build
+        raise EpisodeError(resolved.bddl_path or path, f"cannot build the LIBERO scene of task {resolved.name}: "
+                                                       f"{type(exc).__name__}: {exc}") from None
+    from annotate.sim.libero.scene import StateMismatch
+
+    try:
+        labels = rep.replay(demo.states)
+    except StateMismatch as exc:
+        raise EpisodeError(path, f"data/{demo_key}/states do not fit the task's model: {exc}") from None
+    t = demo.num_steps
+    if demo.ee_pos is not None:
+        gap = float(np.max(np.linalg.norm(demo.ee_pos - labels.ee_pos, axis=1)))
+        if gap > EE_MISMATCH_M:
+            raise EpisodeError(path, f"data/{demo_key}: obs/ee_pos differs from the replayed states by up to "
+                                     f"{gap * 100:.1f} cm; the states do not fit task {resolved.name}'s model")
+
+    prims = motion_primitives(labels.ee_pos, finger_opening(labels.gripper_qpos), options.horizon, options.thresholds)
+    inp = planning_input(resolved, labels, prims)
+    try:
+        plan = options.planner.plan(inp)
+    except ValueError as exc:
+        raise EpisodeError(path, f"data/{demo_key}: planning failed: {exc}") from None
+    check_plan(plan, t, path)
+    segments = plan_segments(plan, t)
+    columns = _columns(ref, options, resolved, demo, labels, prims, plan, segments)
+    episode = {
+        "source_key": ref.key, "task_group": ref.group, "num_objects": ref.num_objects,
+        "success": bool(_success(path, demo_key)), "num_subtasks": len(segments),
+        "source_fingerprint": f"{hdf5.signature(path)}:{demo_key}", "suite": resolved.suite or "",
+        "variant": listing.variant, "plan_source": plan.source,
+        "planner": json.dumps(plan.provenance, sort_keys=True, default=str),
+    }
+    return AnnotatedEpisode(ref=ref, task=resolved.task.language, columns=columns, segments=segments, episode=episode)
+
+
+def _success(path: Path, key: str) -> bool:
+    import h5py
+
+    with h5py.File(path, "r") as f:
+        g = f[f"data/{key}"]
+        for name in ("dones", "rewards"):
+            if name in g:
+                return bool(np.asarray(g[name][()]).any())
+    return False
+
+
+def _columns(ref: EpisodeRef, options: LiberoOptions, resolved: tasks.ResolvedTask, demo: hdf5.Demo, labels: Any,
+             prims: Primitives, plan: Plan, segments: list[Segment]) -> dict[str, Any]:
+    t = demo.num_steps
+    size = options.image_size
+    o = Orientation(options.orientation)
+    names = list(labels.names)
+    starts = np.array([s.start for s in segments])
+    seg_of_step = np.searchsorted(starts, np.arange(t), side="right") - 1
+    texts = np.array(plan.subtasks, dtype=object)
+    kinds = np.array([s.kind for s in segments], dtype=object)
+    reasoning = np.array(plan.reasoning, dtype=object)
+
+    boxes = orient_boxes(labels.boxes, size, o)
+    pixels = orient_points(np.clip(np.floor(labels.gripper_px), 0, size - 1).astype(np.int32), size, o)
+    plan_str = cot.plan_text(plan.subtasks)
+    visible_lists = []
+    thoughts = np.empty(t, dtype=object)
+    for i in range(t):
+        vis = labels.visible[i]
+        visible_lists.append([{"name": names[k], "bbox": boxes[i, k].tolist()} for k in range(len(names)) if vis[k]])
+        thoughts[i] = cot.compose(plan_str, cot.visible_objects_text(names, boxes[i], vis), str(reasoning[seg_of_step[i]]),
+                                  str(texts[seg_of_step[i]]), str(prims.text[i]), pixels[i].tolist())
+    state = _state(demo, labels)
+    positions = [[{"name": n, "xyz": labels.object_pos[i, k].astype(np.float32).tolist()} for k, n in enumerate(names)]
+                 for i in range(t)]
+    columns: dict[str, Any] = {
+        "observation.state": state.astype(np.float32),
+        "action": demo.actions.astype(np.float32),
+        "timestamp": (np.arange(t) / FPS).astype(np.float32),
+        "frame_index": np.arange(t, dtype=np.int64),
+        "task_prompt": np.full(t, task_prompt(resolved.task.language), dtype=object),
+        "thought": thoughts,
+        "subtask": texts[seg_of_step],
+        "subtask_index": seg_of_step.astype(np.int32),
+        "subtask_kind": kinds[seg_of_step],
+        "moving": np.ones(t, dtype=bool),
+        "move": prims.direction.astype(object),
+        "motion": prims.displacement.astype(np.float32),
+        "plan": np.full(t, plan_str, dtype=object),
+        "visible_objects": visible_lists,
+        "subtask_reasoning": reasoning[seg_of_step],
+        "gripper_pixel": pixels.astype(np.int32),
+        "nearest_object": np.array(names, dtype=object)[labels.nearest],
+        "motion_primitive": prims.text,
+        "object_positions": positions,
+    }
+    if options.images == "jpeg":
+        assert demo.agentview is not None
+        columns["observation.images.base"] = [jpeg_bytes(np.ascontiguousarray(f)) for f in orient_images(demo.agentview, o)]
+        wrist = demo.wrist if demo.wrist is not None else None
+        if wrist is None:
+            raise EpisodeError(demo.file, f"data/{demo.key} has no obs/eye_in_hand_rgb (use --images none for labels only)")
+        columns["observation.images.wrist"] = [jpeg_bytes(np.ascontiguousarray(f)) for f in orient_images(wrist, o)]
+    return columns
+
+
+def _state(demo: hdf5.Demo, labels: Any) -> np.ndarray:
+    """eef position, eef axis-angle, finger joints: the file's when stored, else the replay's."""
+    ee = demo.ee_pos if demo.ee_pos is not None else labels.ee_pos
+    ori = demo.ee_ori if demo.ee_ori is not None else labels.ee_ori
+    grip = demo.gripper_states if demo.gripper_states is not None else labels.gripper_qpos
+    return np.concatenate([ee, ori, grip], axis=1)
+
+
+def source_spec(options: LiberoOptions) -> "SourceSpec":
+    from annotate.pipeline import SourceSpec
+
+    with_images = options.images == "jpeg"
+    return SourceSpec(
+        name=NAME, fps=FPS, robot_type=ROBOT_TYPE,
+        dims={"state_dim": len(STATE_NAMES), "action_dim": len(ACTION_NAMES)},
+        feature_names={"observation.state": STATE_NAMES, "action": ACTION_NAMES, "motion": ["dx", "dy", "dz"],
+                       "gripper_pixel": ["u", "v"]},
+        episode_fields=EPISODE_FIELDS, annotate=annotate_episode, options=options, options_dict=options.as_dict(),
+        with_images=with_images, image_size=options.image_size if with_images else None,
+    )
