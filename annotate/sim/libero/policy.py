@@ -15,7 +15,7 @@ drawer (grasp the handle and pull, or push the drawer front).
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -180,6 +180,9 @@ def script_for(scene: LiberoScene, task: Task) -> Script:
             part = pick_and_place(scene, task, pred[1], pred[2], pred[0], first=len(subtasks))
         else:
             raise ScriptError(f"no scripted policy for the goal predicate ({' '.join(pred)})")
+        if waypoints and waypoints[-1].phase == "retreat":
+            # Moving away after a release is already the way to the next goal's object.
+            waypoints[-1] = replace(waypoints[-1], subtask=len(subtasks))
         subtasks += part.subtasks
         waypoints += part.waypoints
     return Script(subtasks, waypoints)
