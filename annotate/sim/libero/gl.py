@@ -9,6 +9,7 @@ EGL library is present (faster, and what LIBERO's own scripts use), else OSMesa.
 from __future__ import annotations
 
 import ctypes.util
+import logging
 import os
 import sys
 
@@ -49,4 +50,11 @@ def configure() -> str:
         )
     os.environ["MUJOCO_GL"] = platform
     os.environ["PYOPENGL_PLATFORM"] = platform
+    # robosuite warns on every import that no private macro file exists; nothing here needs one.
+    logging.getLogger("robosuite_logs").addFilter(_not_macro_advice)
     return platform
+
+
+def _not_macro_advice(record: logging.LogRecord) -> bool:
+    message = record.getMessage()
+    return not ("private macro file" in message or "setup_macros.py" in message)

@@ -9,6 +9,7 @@ the distances and the segmentation labels are computed from.
 
 from __future__ import annotations
 
+import atexit
 import hashlib
 import os
 import tempfile
@@ -168,8 +169,25 @@ def scene_for(bddl_text: str, bddl_path: Path | None = None) -> LiberoScene:
                 tmp.write_text(bddl_text)
                 os.replace(tmp, bddl_path)
         scene = LiberoScene(bddl_path)
+        if not _SCENES:
+            atexit.register(_release_scenes)
         _SCENES[key] = scene
     return scene
+
+
+def _release_scenes() -> None:
+    """Free the GL contexts while EGL is still initialised: left to robosuite's __del__ at
+    interpreter teardown (after its own atexit eglTerminate), freeing them prints EGLError
+    tracebacks after every run. Registered after robosuite's handler, so it runs before it."""
+    for scene in _SCENES.values():
+        ctx = scene.context
+        try:
+            ctx.gl_ctx.make_current()
+            ctx.con.free()
+            ctx.gl_ctx.free()
+        except Exception:  # already gone; nothing left to free
+            continue
+    _SCENES.clear()
 
 
 def cached_scenes() -> int:
