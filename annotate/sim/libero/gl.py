@@ -12,6 +12,7 @@ import ctypes.util
 import logging
 import os
 import sys
+import warnings
 
 _SUPPORTED = ("egl", "osmesa")
 _LIBRARIES = {"egl": "EGL", "osmesa": "OSMesa"}
@@ -52,6 +53,7 @@ def configure() -> str:
     os.environ["PYOPENGL_PLATFORM"] = platform
     # robosuite warns on every import that no private macro file exists; nothing here needs one.
     logging.getLogger("robosuite_logs").addFilter(_not_macro_advice)
+    warnings.filterwarnings("ignore", message="The 'warn' method is deprecated", category=DeprecationWarning)
     return platform
 
 
