@@ -7,9 +7,8 @@ waypoint belongs to a named phase (approach, descend, close, lift, ...) and each
 subtask of the task's plan, so a finished rollout says exactly at which step every subtask
 began: the ground truth the labels are scored against.
 
-Scripts exist for the goal predicates LIBERO's pick-and-place and articulated tasks use:
-On / In (pick the object, carry it over the target, lower, release) and Open / Close of a
-drawer (grasp the handle and pull, or push the drawer front).
+Scripts exist for the goal predicates of LIBERO's pick-and-place tasks, On / In (pick the
+object, carry it over the target, lower, release), and for a stove's knob (TurnOn / TurnOff: grasp its ridge above the hinge, twist the hand).
 """
 
 from __future__ import annotations
@@ -50,6 +49,7 @@ class Waypoint:
     target: Callable[[], np.ndarray] | None = None
     tol: float = 0.01
     max_steps: int = 120
+    yaw: float = 0.0  # radians about world z relative to the starting hand orientation
 
 
 @dataclass
@@ -90,12 +90,16 @@ class PoseController:
     def _rotation(self) -> np.ndarray:
         return np.array(self.scene.data.site_xmat[self.scene.grip_site]).reshape(3, 3)
 
-    def action(self, target: np.ndarray | None, grip: float) -> np.ndarray:
+    def orientation_error(self, yaw: float = 0.0) -> np.ndarray:
+        c, s = np.cos(yaw), np.sin(yaw)
+        turn = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        return rotation_vector(turn @ self.orientation @ self._rotation().T)
+
+    def action(self, target: np.ndarray | None, grip: float, yaw: float = 0.0) -> np.ndarray:
         a = np.zeros(7)
         if target is not None:
             a[:3] = np.clip(self.gain * (target - self.scene.ee_pos()) / POS_SCALE, -1.0, 1.0)
-            err = rotation_vector(self.orientation @ self._rotation().T)
-            a[3:6] = np.clip(2.0 * err / ROT_SCALE, -1.0, 1.0)
+            a[3:6] = np.clip(2.0 * self.orientation_error(yaw) / ROT_SCALE, -1.0, 1.0)
         a[6] = grip
         return a
 
@@ -171,6 +175,42 @@ def pick_and_place(scene: LiberoScene, task: Task, obj: str, target: str, relati
     return Script(subtasks, waypoints)
 
 
+def _hinge(scene: LiberoScene, body_name: str) -> tuple[np.ndarray, np.ndarray]:
+    """(world position, world axis) of the hinge joint that moves a body."""
+    model = scene.model
+    body = scene.sim.model.body_name2id(body_name)
+    joints = [j for j in range(model.njnt) if model.jnt_bodyid[j] == body]
+    if not joints:
+        raise ScriptError(f"{body_name} has no joint to turn")
+    j = joints[0]
+    return np.array(scene.data.xanchor[j]), np.array(scene.data.xaxis[j])
+
+
+def turn_knob(scene: LiberoScene, task: Task, fixture: str, on: bool, first: int = 0) -> Script:
+    """TurnOn/TurnOff(stove): grasp the knob's ridge right above its hinge and twist the hand
+    about the (vertical) hinge axis, counter-clockwise to turn on."""
+    part = next((p for p in scene.objects.parts if p.startswith(fixture + "_") and ("button" in p or "knob" in p)), None)
+    if part is None:
+        raise ScriptError(f"{fixture} has no knob or button to turn")
+    lo, hi = world_box(scene, scene.objects.parts[part])
+    anchor, axis = _hinge(scene, part)
+    if abs(axis[2]) < 0.9:
+        raise ScriptError(f"the knob of {fixture} does not turn about a vertical axis")
+    sign = (1.0 if on else -1.0) * np.sign(axis[2])
+    grasp = np.array([anchor[0], anchor[1], lo[2] + 0.03])
+    subtasks = [PlannedSubtask(text, kind) for text, kind in phrasing.turn(task, fixture, on)]
+    waypoints = [
+        Waypoint("approach", first, "reach", OPEN, lambda: grasp + np.array([0.0, 0.0, 0.10])),
+        Waypoint("descend", first + 1, "reach", OPEN, lambda: grasp, tol=0.006, max_steps=60),
+        Waypoint("close", first + 1, "grip", CLOSE),
+        Waypoint("twist", first + 1, "reach", CLOSE, lambda: grasp, tol=0.02, max_steps=60, yaw=0.9 * sign),
+        Waypoint("open", first + 1, "grip", OPEN),
+        Waypoint("retreat", first + 1, "reach", OPEN, lambda: scene.ee_pos() + np.array([0.0, 0.0, 0.10])),
+    ]
+    del hi
+    return Script(subtasks, waypoints)
+
+
 def script_for(scene: LiberoScene, task: Task) -> Script:
     """The waypoint script for a task's goal, predicate by predicate in BDDL order."""
     subtasks: list[PlannedSubtask] = []
@@ -178,6 +218,8 @@ def script_for(scene: LiberoScene, task: Task) -> Script:
     for pred in task.goal:
         if pred[0] in ("On", "In") and len(pred) == 3:
             part = pick_and_place(scene, task, pred[1], pred[2], pred[0], first=len(subtasks))
+        elif pred[0] in ("TurnOn", "TurnOff") and len(pred) == 2:
+            part = turn_knob(scene, task, pred[1], pred[0] == "TurnOn", first=len(subtasks))
         else:
             raise ScriptError(f"no scripted policy for the goal predicate ({' '.join(pred)})")
         if waypoints and waypoints[-1].phase == "retreat":
@@ -211,9 +253,10 @@ def _waypoint_actions(scene: LiberoScene, ctl: PoseController, wp: Waypoint, tar
     if wp.kind == "reach":
         assert target is not None
         for _ in range(wp.max_steps):
-            if np.linalg.norm(target - scene.ee_pos()) < wp.tol:
+            turned = not wp.yaw or np.linalg.norm(ctl.orientation_error(wp.yaw)) < 0.05
+            if np.linalg.norm(target - scene.ee_pos()) < wp.tol and turned:
                 return
-            yield ctl.action(target, wp.grip)
+            yield ctl.action(target, wp.grip, wp.yaw)
         return
     # The arm holds still (an exact no-op apart from the gripper, as in human LIBERO demos,
     # which OpenVLA's regeneration then drops) until the fingers stop moving.
