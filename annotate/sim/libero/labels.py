@@ -57,29 +57,63 @@ def mask_boxes(geom_ids: np.ndarray, objects: SceneObjects, min_pixels: int = 1)
     return boxes, visible
 
 
-def projected_boxes(model_aabb: np.ndarray, geom_xpos: np.ndarray, geom_xmat: np.ndarray, geoms: GeomSet,
-                    camera: Camera) -> tuple[np.ndarray, np.ndarray]:
-    """Boxes of each object's visual geom boxes projected into the image (no render, no occlusion).
+@dataclass(frozen=True)
+class OwnerPoints:
+    """Points fixed in each geom's frame (mesh vertices, or a primitive's box corners), grouped
+    by owner: projecting them gives the extent of what each owner is made of."""
 
-    `model_aabb` is MuJoCo's geom_aabb (center and half size in the geom's frame). An object is
-    visible when its projected box meets the image and it is in front of the camera.
+    local: np.ndarray  # (N, 3) in the frame of geom[i]
+    geom: np.ndarray  # (N,) geom of each point
+    starts: np.ndarray  # (K,) first point of each owner (points are sorted by owner)
+    empty: np.ndarray  # (K,)
+
+    @classmethod
+    def of(cls, model: object, groups: list[np.ndarray] | tuple[np.ndarray, ...], max_per_geom: int = 400) -> "OwnerPoints":
+        mesh_type = 7  # mjGEOM_MESH
+        types, dataid = np.asarray(model.geom_type), np.asarray(model.geom_dataid)  # type: ignore[attr-defined]
+        verts, adr, num = np.asarray(model.mesh_vert), np.asarray(model.mesh_vertadr), np.asarray(model.mesh_vertnum)  # type: ignore[attr-defined]
+        aabb = np.asarray(model.geom_aabb).reshape(-1, 6)  # type: ignore[attr-defined]
+        local, geom, sizes = [], [], []
+        for owned in groups:
+            count = 0
+            for g in owned:
+                if types[g] == mesh_type and dataid[g] >= 0:
+                    v = verts[adr[dataid[g]]: adr[dataid[g]] + num[dataid[g]]]
+                    step = max(1, len(v) // max_per_geom)
+                    pts = v[::step]
+                else:
+                    pts = box_corners(aabb[g, None, :3], np.eye(3)[None], aabb[g, None, 3:])[0]
+                local.append(pts)
+                geom.append(np.full(len(pts), g, dtype=np.int64))
+                count += len(pts)
+            sizes.append(count)
+        sizes_a = np.array(sizes, dtype=np.int64)
+        local_a = np.concatenate(local) if local else np.zeros((0, 3))
+        geom_a = np.concatenate(geom) if geom else np.zeros(0, np.int64)
+        starts = np.concatenate([[0], np.cumsum(sizes_a)[:-1]]).astype(np.int64)
+        return cls(local_a, geom_a, np.minimum(starts, max(len(local_a) - 1, 0)), sizes_a == 0)
+
+
+def projected_boxes(points: OwnerPoints, geom_xpos: np.ndarray, geom_xmat: np.ndarray, camera: Camera) -> tuple[np.ndarray, np.ndarray]:
+    """Boxes of each object's projected geometry (mesh vertices; no render, no occlusion).
+
+    An object is visible when its projected box meets the image and it is in front of the camera.
     """
-    g = geoms.geoms
-    rot = geom_xmat[g].reshape(-1, 3, 3)
-    centers = geom_xpos[g] + np.einsum("nij,nj->ni", rot, model_aabb[g, :3])
-    corners = box_corners(centers, rot, model_aabb[g, 3:])
-    coords, front = camera.project(corners)
-    lo = coords.min(axis=1)
-    hi = coords.max(axis=1)
-    all_front = front.all(axis=1).astype(np.int8)
-    x1, y1 = geoms.reduce_min(lo[:, 0]), geoms.reduce_min(lo[:, 1])
-    x2, y2 = geoms.reduce_max(hi[:, 0]), geoms.reduce_max(hi[:, 1])
-    in_front = np.minimum.reduceat(all_front, geoms.starts).astype(bool) & ~geoms.empty
+    rot = geom_xmat[points.geom].reshape(-1, 3, 3)
+    world = geom_xpos[points.geom] + np.einsum("nij,nj->ni", rot, points.local)
+    coords, front = camera.project(world)
+    x1 = np.minimum.reduceat(coords[:, 0], points.starts)
+    y1 = np.minimum.reduceat(coords[:, 1], points.starts)
+    x2 = np.maximum.reduceat(coords[:, 0], points.starts)
+    y2 = np.maximum.reduceat(coords[:, 1], points.starts)
+    in_front = np.minimum.reduceat(front.astype(np.int8), points.starts).astype(bool) & ~points.empty
     size = camera.size
     visible = in_front & (x2 >= 0) & (y2 >= 0) & (x1 < size) & (y1 < size)
-    box = np.stack([x1, y1, x2, y2], axis=1)
+    # Pixels whose centres fall inside the projected extent, as the rasteriser fills them.
+    box = np.stack([np.ceil(x1 - 0.5), np.ceil(y1 - 0.5), np.floor(x2 - 0.5), np.floor(y2 - 0.5)], axis=1)
     box = np.where(np.isfinite(box), box, 0)
-    return np.clip(np.floor(box), 0, size - 1).astype(np.int32), visible
+    box[:, 2:] = np.maximum(box[:, 2:], box[:, :2])
+    return np.clip(box, 0, size - 1).astype(np.int32), visible
 
 
 def distances(point: np.ndarray, model_aabb: np.ndarray, geom_xpos: np.ndarray, geom_xmat: np.ndarray,

@@ -13,7 +13,7 @@ from enum import Enum
 import numpy as np
 
 from annotate.sim.libero.camera import Camera
-from annotate.sim.libero.labels import GeomSet, distances, mask_boxes, projected_boxes
+from annotate.sim.libero.labels import GeomSet, OwnerPoints, distances, mask_boxes, projected_boxes
 from annotate.sim.libero.render import Renderer
 from annotate.sim.libero.rotations import rotation_vector
 from annotate.sim.libero.scene import AGENTVIEW, LiberoScene
@@ -21,7 +21,7 @@ from annotate.sim.libero.scene import AGENTVIEW, LiberoScene
 
 class BoxMode(str, Enum):
     segmentation = "segmentation"  # visible boxes from a segmentation render (tight, occlusion-aware)
-    projection = "projection"  # projected geom boxes (no render: faster, looser, ignores occlusion)
+    projection = "projection"  # projected mesh vertices (no render: faster, ignores occlusion)
 
 
 @dataclass(frozen=True)
@@ -62,6 +62,7 @@ class Replayer:
         self.part_names = tuple(objects.parts)
         self.part_geoms = GeomSet.of([objects.parts[p] for p in self.part_names])
         self.aabb = np.array(scene.model.geom_aabb).reshape(-1, 6)
+        self.points = OwnerPoints.of(scene.model, objects.visual_geoms) if self.mode is BoxMode.projection else None
 
     def camera(self) -> Camera:
         return Camera.from_sim(self.scene.model, self.scene.data, self.camera_id, self.size)
@@ -71,8 +72,8 @@ class Replayer:
         data = self.scene.data
         if self.renderer is not None:
             return mask_boxes(self.renderer.geom_ids(), self.objects, self.min_pixels)
-        return projected_boxes(self.aabb, np.asarray(data.geom_xpos), np.asarray(data.geom_xmat),
-                               self.object_geoms, camera)
+        assert self.points is not None
+        return projected_boxes(self.points, np.asarray(data.geom_xpos), np.asarray(data.geom_xmat), camera)
 
     def replay(self, states: np.ndarray) -> ReplayLabels:
         scene = self.scene

@@ -13,6 +13,7 @@ import atexit
 import hashlib
 import os
 import tempfile
+from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -143,12 +144,29 @@ class LiberoScene:
     def check_success(self) -> bool:
         return bool(self.env.check_success())
 
+    def release_gl(self) -> None:
+        """Free the offscreen GL context now (robosuite would at garbage collection)."""
+        ctx = self.context
+        try:
+            ctx.gl_ctx.make_current()
+            ctx.con.free()
+            ctx.gl_ctx.free()
+        except Exception:  # already freed, or EGL already gone
+            return
+
+    def close(self) -> None:
+        self.release_gl()
+        self.env.close()
+
 
 def bddl_key(text: str) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
-_SCENES: dict[str, LiberoScene] = {}
+# Scenes kept per process, least recently used first. Episodes arrive file by file (one task per
+# file), so a few suffice; each costs a few hundred MB, so a worker must not keep every task's.
+MAX_SCENES = int(os.environ.get("HYT_LIBERO_MAX_SCENES", "3"))
+_SCENES: OrderedDict[str, LiberoScene] = OrderedDict()
 
 
 def scene_for(bddl_text: str, bddl_path: Path | None = None) -> LiberoScene:
@@ -159,7 +177,9 @@ def scene_for(bddl_text: str, bddl_path: Path | None = None) -> LiberoScene:
     """
     key = bddl_key(bddl_text)
     scene = _SCENES.get(key)
-    if scene is None:
+    if scene is not None:
+        _SCENES.move_to_end(key)
+    else:
         if bddl_path is None or not bddl_path.is_file() or bddl_path.read_text() != bddl_text:
             folder = Path(tempfile.gettempdir()) / f"hyt-annotate-bddl-{os.getuid()}"
             folder.mkdir(exist_ok=True)
@@ -168,11 +188,17 @@ def scene_for(bddl_text: str, bddl_path: Path | None = None) -> LiberoScene:
                 tmp = bddl_path.with_suffix(f".tmp{os.getpid()}")
                 tmp.write_text(bddl_text)
                 os.replace(tmp, bddl_path)
+        while len(_SCENES) >= max(MAX_SCENES, 1):
+            _SCENES.popitem(last=False)[1].close()
         scene = LiberoScene(bddl_path)
-        if not _SCENES:
+        if not _REGISTERED:
             atexit.register(_release_scenes)
+            _REGISTERED.append(True)
         _SCENES[key] = scene
     return scene
+
+
+_REGISTERED: list[bool] = []
 
 
 def _release_scenes() -> None:
@@ -180,13 +206,7 @@ def _release_scenes() -> None:
     interpreter teardown (after its own atexit eglTerminate), freeing them prints EGLError
     tracebacks after every run. Registered after robosuite's handler, so it runs before it."""
     for scene in _SCENES.values():
-        ctx = scene.context
-        try:
-            ctx.gl_ctx.make_current()
-            ctx.con.free()
-            ctx.gl_ctx.free()
-        except Exception:  # already gone; nothing left to free
-            continue
+        scene.release_gl()
     _SCENES.clear()
 
 

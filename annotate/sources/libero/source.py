@@ -103,9 +103,11 @@ def replayer_for(resolved: tasks.ResolvedTask, size: int, boxes: str, min_pixels
     from annotate.sim.libero.scene import bddl_key, scene_for
 
     key = (bddl_key(resolved.bddl_text), size, boxes, min_pixels)
+    scene = scene_for(resolved.bddl_text, resolved.bddl_path)
     rep = _REPLAYERS.get(key)
-    if rep is None:
-        scene = scene_for(resolved.bddl_text, resolved.bddl_path)
+    if rep is None or rep.scene is not scene:  # new, or its scene was evicted and rebuilt
+        if len(_REPLAYERS) > 16:  # replayers of evicted scenes hold them alive
+            _REPLAYERS.clear()
         rep = Replayer(scene, size, BoxMode(boxes), min_pixels)
         _REPLAYERS[key] = rep
     return rep
