@@ -74,4 +74,8 @@ if [ ! -f "$stamp" ] || [ "$repo/pyproject.toml" -nt "$stamp" ]; then
   "${pip[@]}" install -e "$repo[$extras]"
   touch "$stamp"
 fi
+if "$repo/.venv/bin/python" -c "import libero.libero" 2>/dev/null; then
+  # LIBERO renders headless through EGL (else OSMesa); fail here, not in the first annotate run.
+  log "LIBERO headless rendering: $(cd "$repo" && "$repo/.venv/bin/python" -c 'from annotate.sim.libero import gl; print(gl.configure())')"
+fi
 log "ready: $repo/.venv (lavapipe: $lavapipe)"

@@ -123,10 +123,9 @@ def _object_index(scene: LiberoScene, name: str) -> int:
 def pick_and_place(scene: LiberoScene, task: Task, obj: str, target: str, relation: str, first: int = 0) -> Script:
     """On/In(obj, target): rim or body grasp from above, carry over the target, lower, release."""
     k = _object_index(scene, obj)
-    owner, region = resolve_region(task, target)
+    owner, _ = resolve_region(task, target)  # a region (top_side, cook_region) is placed on its owner
     t = _object_index(scene, owner)
     geoms_obj = scene.objects.visual_geoms[k]
-    target_geoms = scene.objects.parts.get(f"{owner}_{region}".replace("_region", "")) if region else None
     state: dict[str, np.ndarray] = {}
 
     def grasp_point() -> np.ndarray:
@@ -142,8 +141,7 @@ def pick_and_place(scene: LiberoScene, task: Task, obj: str, target: str, relati
         return np.array([center[0], center[1], hi[2] - depth]) + offset
 
     def place_point() -> np.ndarray:
-        geoms = target_geoms if target_geoms is not None and len(target_geoms) else scene.objects.visual_geoms[t]
-        lo, hi = world_box(scene, geoms)
+        lo, hi = world_box(scene, scene.objects.visual_geoms[t])
         center = (lo + hi) / 2.0
         top = hi[2] if relation == "On" else lo[2] + 0.02
         return np.array([center[0], center[1], top + 0.01]) + state["offset"] + state["bottom_to_grasp"]

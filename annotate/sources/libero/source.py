@@ -1,5 +1,8 @@
 """`annotate libero`: LIBERO demo files -> the paper's LIBERO CoT on every step.
 
+An LLM planner plugs in two ways: as `LiberoOptions.planner` (any `Planner`), or by calling
+`replay_episode` (-> its `PlanningInput`), planning however it likes, then `annotated(ep, plan)`.
+
 Per episode: read the demo (either variant) -> find its task's BDDL -> set every stored state
 in the task's scene (built once per task per worker) and read the boxes, gripper pixel,
 distances and positions -> motion primitives and gripper spans -> a Plan from the planner
@@ -174,7 +177,21 @@ def plan_segments(plan: Plan, num_steps: int) -> list[Segment]:
 # --------------------------------------------------------------------------- one episode
 
 
-def annotate_episode(ref: EpisodeRef, options: LiberoOptions) -> AnnotatedEpisode:
+@dataclass
+class ReplayedEpisode:
+    """Everything known about an episode before planning: what an LLM planner is prompted from."""
+
+    ref: EpisodeRef
+    variant: str
+    resolved: tasks.ResolvedTask
+    demo: hdf5.Demo
+    labels: Any  # annotate.sim.libero.replay.ReplayLabels
+    primitives: Primitives
+    planning: PlanningInput
+
+
+def replay_episode(ref: EpisodeRef, options: LiberoOptions) -> ReplayedEpisode:
+    """Read, check and replay one demo; EpisodeError (file + reason) when it cannot be labelled."""
     path = ref.path
     demo_key = ref.key.rsplit("/", 1)[-1]
     listing = hdf5.open_file(path)
@@ -184,6 +201,8 @@ def annotate_episode(ref: EpisodeRef, options: LiberoOptions) -> AnnotatedEpisod
     if with_images and demo.agentview is not None and demo.agentview.shape[1] != options.image_size:
         raise EpisodeError(path, f"data/{demo_key} stores {demo.agentview.shape[1]} px frames, the run writes "
                                  f"{options.image_size} px (annotate files of one size per --out)")
+    if with_images and demo.wrist is None:
+        raise EpisodeError(path, f"data/{demo_key} has no obs/eye_in_hand_rgb (use --images none for labels only)")
     try:
         rep = replayer_for(resolved, options.image_size, options.boxes, options.min_box_pixels)
     except Exception as exc:  # LIBERO raises assorted errors for scenes it cannot build
@@ -195,30 +214,39 @@ def annotate_episode(ref: EpisodeRef, options: LiberoOptions) -> AnnotatedEpisod
         labels = rep.replay(demo.states)
     except StateMismatch as exc:
         raise EpisodeError(path, f"data/{demo_key}/states do not fit the task's model: {exc}") from None
-    t = demo.num_steps
     if demo.ee_pos is not None:
         gap = float(np.max(np.linalg.norm(demo.ee_pos - labels.ee_pos, axis=1)))
         if gap > EE_MISMATCH_M:
             raise EpisodeError(path, f"data/{demo_key}: obs/ee_pos differs from the replayed states by up to "
                                      f"{gap * 100:.1f} cm; the states do not fit task {resolved.name}'s model")
-
     prims = motion_primitives(labels.ee_pos, finger_opening(labels.gripper_qpos), options.horizon, options.thresholds)
-    inp = planning_input(resolved, labels, prims)
+    return ReplayedEpisode(ref, listing.variant, resolved, demo, labels, prims, planning_input(resolved, labels, prims))
+
+
+def annotate_episode(ref: EpisodeRef, options: LiberoOptions) -> AnnotatedEpisode:
+    ep = replay_episode(ref, options)
     try:
-        plan = options.planner.plan(inp)
+        plan = options.planner.plan(ep.planning)
     except ValueError as exc:
-        raise EpisodeError(path, f"data/{demo_key}: planning failed: {exc}") from None
-    check_plan(plan, t, path)
-    segments = plan_segments(plan, t)
-    columns = _columns(ref, options, resolved, demo, labels, prims, plan, segments)
+        raise EpisodeError(ref.path, f"{ref.key}: planning failed: {exc}") from None
+    return annotated(ep, plan, options)
+
+
+def annotated(ep: ReplayedEpisode, plan: Plan, options: LiberoOptions) -> AnnotatedEpisode:
+    """The dataset rows of a replayed episode under a plan (checked against the Plan contract)."""
+    ref = ep.ref
+    check_plan(plan, ep.demo.num_steps, ref.path)
+    segments = plan_segments(plan, ep.demo.num_steps)
+    columns = _columns(ref, options, ep.resolved, ep.demo, ep.labels, ep.primitives, plan, segments)
+    demo_key = ref.key.rsplit("/", 1)[-1]
     episode = {
         "source_key": ref.key, "task_group": ref.group, "num_objects": ref.num_objects,
-        "success": bool(_success(path, demo_key)), "num_subtasks": len(segments),
-        "source_fingerprint": f"{hdf5.signature(path)}:{demo_key}", "suite": resolved.suite or "",
-        "variant": listing.variant, "plan_source": plan.source,
+        "success": bool(_success(ref.path, demo_key)), "num_subtasks": len(segments),
+        "source_fingerprint": f"{hdf5.signature(ref.path)}:{demo_key}", "suite": ep.resolved.suite or "",
+        "variant": ep.variant, "plan_source": plan.source,
         "planner": json.dumps(plan.provenance, sort_keys=True, default=str),
     }
-    return AnnotatedEpisode(ref=ref, task=resolved.task.language, columns=columns, segments=segments, episode=episode)
+    return AnnotatedEpisode(ref=ref, task=ep.resolved.task.language, columns=columns, segments=segments, episode=episode)
 
 
 def _success(path: Path, key: str) -> bool:
@@ -279,12 +307,9 @@ def _columns(ref: EpisodeRef, options: LiberoOptions, resolved: tasks.ResolvedTa
         "object_positions": positions,
     }
     if options.images == "jpeg":
-        assert demo.agentview is not None
+        assert demo.agentview is not None and demo.wrist is not None
         columns["observation.images.base"] = [jpeg_bytes(np.ascontiguousarray(f)) for f in orient_images(demo.agentview, o)]
-        wrist = demo.wrist if demo.wrist is not None else None
-        if wrist is None:
-            raise EpisodeError(demo.file, f"data/{demo.key} has no obs/eye_in_hand_rgb (use --images none for labels only)")
-        columns["observation.images.wrist"] = [jpeg_bytes(np.ascontiguousarray(f)) for f in orient_images(wrist, o)]
+        columns["observation.images.wrist"] = [jpeg_bytes(np.ascontiguousarray(f)) for f in orient_images(demo.wrist, o)]
     return columns
 
 
