@@ -100,6 +100,9 @@ class LiberoScene:
         self.env = OffScreenRenderEnv(
             bddl_file_name=str(self.bddl_path), use_camera_obs=False, camera_names=[AGENTVIEW, WRIST],
             camera_heights=128, camera_widths=128, control_freq=control_freq,
+            # One scene serves many rollouts and replays: robosuite's horizon would otherwise end
+            # the "episode" (and raise on the next step) after 1000 steps summed over all of them.
+            ignore_done=True,
         )
         self.env.seed(0)
         self.env.reset()
