@@ -14,7 +14,7 @@ Inside a predicate, a subtask that ends at a grasp or a release begins on the FI
 that point: the approach axis is the direction from the last position at least 5 cm away to
 the point, and the subtask starts once the gripper stays within 1.5 cm of that axis (for a
 top-down grasp: once it is above the grasp point and only descends). A grasp-carrying subtask
-begins when the fingers have stopped closing. Predicates are ordered by when their evidence
+begins when the fingers have stopped closing, or earlier if the hand already moves off. Predicates are ordered by when their evidence
 happens, so "put both ... in the basket" follows the order the demo chose.
 
 The same function checks an LLM's plan later: it is what the LLM layer falls back to.
@@ -34,6 +34,7 @@ from annotate.thoughts import render, template_hash
 FAR = 0.05  # metres: the approach axis is taken from the last position at least this far away
 AXIS_RADIUS = 0.015  # metres: within this of the approach axis the gripper is on its final approach
 CONTACT = 0.01  # metres: the gripper touches a part when its distance to it is under this
+ONSET = 0.004  # metres per step: the hand moves off with what it holds once it goes this fast
 
 
 @dataclass(frozen=True)
@@ -84,6 +85,16 @@ def final_approach(ee: np.ndarray, point: np.ndarray, lo: int, hi: int) -> int:
     lateral = np.linalg.norm(rel - (rel @ axis)[:, None] * axis[None, :], axis=1)
     off = np.flatnonzero(lateral >= AXIS_RADIUS)
     return lo if off.size == 0 else min(lo + int(off[-1]) + 1, hi)
+
+
+def motion_onset(ee: np.ndarray, lo: int, hi: int) -> int:
+    """First step in [lo, hi) from which the hand moves faster than ONSET (else hi): a lift
+    that begins while the fingers are still settling on the object."""
+    if hi - lo < 1 or hi >= len(ee):
+        return hi
+    speed = np.linalg.norm(np.diff(ee[lo:hi + 1], axis=0), axis=1)
+    fast = np.flatnonzero(speed > ONSET)
+    return lo + int(fast[0]) if fast.size else hi
 
 
 def _part_for(task: Task, arg: str, parts: list[str]) -> str | None:
@@ -171,12 +182,13 @@ def grounded_plan(inp: PlanningInput) -> Plan:
         if cycle is not None:
             grasp_at = ee[min(cycle.close_start, t - 1)]
             a = final_approach(ee, grasp_at, prev_end, cycle.close_start)
+            held = motion_onset(ee, cycle.close_start + 1, cycle.close_stop)
             if pred[0] in ("On", "In"):
                 release_at = ee[min(cycle.open_start, t - 1)]
-                p = final_approach(ee, release_at, cycle.close_stop, min(cycle.open_start, t - 1))
-                bounds = [prev_end, a, cycle.close_stop, p]
+                p = final_approach(ee, release_at, held, min(cycle.open_start, t - 1))
+                bounds = [prev_end, a, held, p]
             else:
-                bounds = [prev_end, a, cycle.close_stop, min(cycle.open_start, t - 1)]
+                bounds = [prev_end, a, held, min(cycle.open_start, t - 1)]
             end = cycle.open_stop
         else:
             assert contact is not None
