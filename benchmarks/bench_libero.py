@@ -56,7 +56,7 @@ def quality(root: Path, orientation: Orientation) -> dict[str, list[float]]:
     if rejects:
         raise SystemExit(f"listing rejected: {rejects}")
     by_key = {(r.path, r.key.rsplit("/", 1)[-1]): r for r in refs}
-    m: dict[str, list[float]] = {k: [] for k in ("start_err", "iou_seg", "iou_proj", "px_err", "subtask_count_ok")}
+    m: dict[str, list] = {k: [] for k in ("start_err", "iou_seg", "iou_proj", "px_err", "subtask_count_ok", "by_kind")}
     for file, key, truth_doc in demos_with_truth(root):
         ref = by_key[(file, key)]
         size = hdf5.open_file(file).image_size or 128
@@ -79,6 +79,7 @@ def quality(root: Path, orientation: Orientation) -> dict[str, list[float]]:
                 gt = [s["start"] for s in truth_doc["subtasks"]]
                 m["subtask_count_ok"].append(float(len(planned) == len(gt)))
                 m["start_err"] += [abs(a - b) for a, b in zip(planned, gt)]
+                m["by_kind"] += [(s["kind"], abs(a - s["start"])) for a, s in zip(planned, truth_doc["subtasks"])]
                 rs = np.array(truth["gripper_pixel_robosuite"])  # upright (row, col)
                 if orientation is Orientation.openvla:
                     want_px = np.stack([size - 1 - rs[:, 1], rs[:, 0]], axis=1)
@@ -146,6 +147,10 @@ def main() -> None:
     print(f"{'metric':42s} {'mean':>8s} {'median':>8s} {'max/min':>8s} {'goal':>8s}")
     err = np.array(m["start_err"], dtype=float)
     print(f"{'subtask start error, steps':42s} {err.mean():8.2f} {np.median(err):8.1f} {err.max():8.0f} {'<= 3':>8s}")
+    kinds = sorted({k for k, _ in m["by_kind"]})
+    for kind in kinds:
+        e = np.array([v for k, v in m["by_kind"] if k == kind], dtype=float)
+        print(f"{'  ' + kind + ' subtasks (' + str(len(e)) + ')':42s} {e.mean():8.2f} {np.median(e):8.1f} {e.max():8.0f}")
     print(f"{'subtask count matches the script':42s} {np.mean(m['subtask_count_ok']):8.2f} {'':8s} {'':8s} {'1.00':>8s}")
     for key, label in (("iou_seg", "box IoU vs truth, segmentation (default)"), ("iou_proj", "box IoU vs truth, projection")):
         v = np.array(m[key])

@@ -160,7 +160,7 @@ def test_generated_openvla_variant_annotates_like_its_script(tmp_path: Path, sam
     from annotate.sim.libero.generate import GenerateOptions, generate
 
     report = generate(GenerateOptions(suite="libero_spatial", task=0, demos=1, out=tmp_path, variant=hdf5.OPENVLA,
-                                      first_init=1, max_attempts=2))
+                                      first_init=2, max_attempts=2))
     assert report.kept == 1 and report.file.name == f"{TASK}_demo.hdf5"
     listing = hdf5.open_file(report.file)
     assert listing.variant == hdf5.OPENVLA and listing.attrs == {} and listing.image_size == 256
