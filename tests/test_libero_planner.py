@@ -133,7 +133,7 @@ def test_two_predicates_follow_the_order_the_demo_chose():
 def test_drawer_opened_by_its_handle_and_missing_evidence():
     tr = Track([0.0, -0.2, 0.35])
     handle = np.array([0.15, -0.25, 0.2])
-    tr.go(handle + [0.08, 0, 0], 12)
+    tr.go(handle + [0.10, 0, 0], 12)
     tr.mark("grasp")
     tr.go(handle, 8)
     tr.grip(0.02)

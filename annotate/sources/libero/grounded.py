@@ -4,16 +4,18 @@ No model is involved. Each goal predicate becomes its fixed subtasks (phrasing.s
 and each is tied to the episode by evidence the simulator gives:
 
 - a grasp cycle (the fingers close, later open) whose grasped object is the predicate's
-  object: On/In(A, B) and handle-grasped Open/Close. The object grasped is the one nearest the
-  fingers once they have closed.
+  object: On/In(A, B), handle-grasped Open/Close, a knob gripped to be turned. The object
+  grasped is the one nearest the fingers once they have closed.
 - for contact goals without a grasp (pushing a drawer, turning a knob): the first step the
   gripper touches the part the predicate names (wooden_cabinet_1_cabinet_middle,
   flat_stove_1_button).
 
 Inside a predicate, a subtask that ends at a grasp or a release begins on the FINAL APPROACH to
-that point: the approach axis is the direction from the last position at least 5 cm away to
-the point, and the subtask starts once the gripper stays within 1.5 cm of that axis (for a
-top-down grasp: once it is above the grasp point and only descends). A grasp-carrying subtask
+that point: the approach axis is the direction from the last position at least 8 cm away to
+the point, and the subtask starts once the gripper stays within 1 cm of that axis (for a
+top-down grasp: once it is above the grasp point and only descends). A final approach shorter
+than 8 cm reads as starting where the hand came within 1 cm of its line. The two distances
+were chosen on the scripted demos (benchmarks/bench_libero.py), which favours those demos. A grasp-carrying subtask
 begins when the fingers have stopped closing, or earlier if the hand already moves off. Predicates are ordered by when their evidence
 happens, so "put both ... in the basket" follows the order the demo chose.
 
@@ -31,8 +33,8 @@ from annotate.sources.libero.bddl import BDDLError, Task, parse_task, resolve_re
 from annotate.sources.libero.planner import Plan, PlanningInput
 from annotate.thoughts import render, template_hash
 
-FAR = 0.05  # metres: the approach axis is taken from the last position at least this far away
-AXIS_RADIUS = 0.015  # metres: within this of the approach axis the gripper is on its final approach
+FAR = 0.08  # metres: the approach axis is taken from the last position at least this far away
+AXIS_RADIUS = 0.01  # metres: within this of the approach axis the gripper is on its final approach
 CONTACT = 0.01  # metres: the gripper touches a part when its distance to it is under this
 ONSET = 0.004  # metres per step: the hand moves off with what it holds once it goes this fast
 
@@ -145,7 +147,7 @@ def grounded_plan(inp: PlanningInput) -> Plan:
                 owner = resolve_region(task, pred[1])[0] if name in ("Open", "Close", "TurnOn", "TurnOff") else pred[1]
             except BDDLError:
                 owner = pred[1]
-        if name in ("On", "In", "Open", "Close"):
+        if name in ("On", "In", "Open", "Close", "TurnOn", "TurnOff"):
             for i, c in enumerate(cycles):
                 if i not in used and c.obj == owner:
                     cycle = c
@@ -187,6 +189,8 @@ def grounded_plan(inp: PlanningInput) -> Plan:
                 release_at = ee[min(cycle.open_start, t - 1)]
                 p = final_approach(ee, release_at, held, min(cycle.open_start, t - 1))
                 bounds = [prev_end, a, held, p]
+            elif pred[0] in ("TurnOn", "TurnOff"):  # a knob gripped and twisted: reach it, turn it
+                bounds = [prev_end, a]
             else:
                 bounds = [prev_end, a, held, min(cycle.open_start, t - 1)]
             end = cycle.open_stop
