@@ -167,8 +167,8 @@ def bddl_key(text: str) -> str:
 
 
 # Scenes kept per process, least recently used first. Episodes arrive file by file (one task per
-# file), so a few suffice; each costs a few hundred MB, so a worker must not keep every task's.
-MAX_SCENES = int(os.environ.get("HYT_LIBERO_MAX_SCENES", "3"))
+# file), so two suffice; each costs about 600 MB, so a worker must not keep every task's.
+MAX_SCENES = int(os.environ.get("HYT_LIBERO_MAX_SCENES", "2"))
 _SCENES: OrderedDict[str, LiberoScene] = OrderedDict()
 
 
