@@ -122,6 +122,7 @@ def rollout_demo(scene: LiberoScene, init_state: np.ndarray, size: int, variant:
     def record(action: np.ndarray) -> None:
         rot = np.array(scene.data.site_xmat[scene.grip_site]).reshape(3, 3)
         ee = scene.ee_pos()
+        dropped = variant == hdf5.OPENVLA and _is_noop(action, rec["actions"][-1] if rec["actions"] else None)
         rec["actions"].append(action.copy())
         rec["states"].append(scene.flat_state())
         rec["ee_pos"].append(ee)
@@ -129,6 +130,10 @@ def rollout_demo(scene: LiberoScene, init_state: np.ndarray, size: int, variant:
         rec["grip"].append(scene.gripper_qpos())
         rec["joints"].append(np.array(scene.data.qpos[joint_adr]))
         rec["quat"].append(quaternion_xyzw(rot))
+        if dropped:  # a no-op step OpenVLA's regeneration removes: nothing of it is written
+            for k in ("agent", "wrist", "boxes", "visible", "pixel"):
+                rec[k].append(None)
+            return
         rec["agent"].append(agent.rgb())
         rec["wrist"].append(wrist.rgb())
         boxes, visible = mask_boxes(agent.geom_ids(), scene.objects)
@@ -171,15 +176,15 @@ def rollout_demo(scene: LiberoScene, init_state: np.ndarray, size: int, variant:
         actions=actions[idx], states=np.array(rec["states"])[idx],
         robot_states=np.concatenate([grip, ee, quat], axis=1), ee_pos=ee, ee_ori=np.array(rec["ee_ori"])[idx],
         gripper_states=grip, joint_states=np.array(rec["joints"])[idx],
-        agentview=np.array(rec["agent"])[idx], wrist=np.array(rec["wrist"])[idx],
+        agentview=np.stack([rec["agent"][i] for i in idx]), wrist=np.stack([rec["wrist"][i] for i in idx]),
         rewards=rewards, dones=rewards.copy(), model_file=scene.sim.model.get_xml(), init_state=start_state,
     )
     truth = {
         "objects": list(scene.objects.names),
         "frame": "raw",
-        "boxes": np.array(rec["boxes"])[idx].tolist(),
-        "visible": np.array(rec["visible"])[idx].astype(int).tolist(),
-        "gripper_pixel_robosuite": np.array(rec["pixel"])[idx].tolist(),
+        "boxes": np.stack([rec["boxes"][i] for i in idx]).tolist(),
+        "visible": np.stack([rec["visible"][i] for i in idx]).astype(int).tolist(),
+        "gripper_pixel_robosuite": [rec["pixel"][i] for i in idx],
         "gripper_pixel_frame": "upright (row, col), robosuite.utils.camera_utils.project_points_from_world_to_camera",
     }
     return GeneratedDemo(record_, phases, subtasks, truth, -1, rollout.steps), rollout
