@@ -124,8 +124,17 @@ def speed(root: Path, steps: int, repeats: int) -> dict[str, float]:
     bare = per_step(lambda s: renderer.bare_segmentation())
     set_state = per_step(scene.set_state)
     decode = per_step(lambda s: mask_boxes(renderer.geom_ids(), scene.objects))
-    full_seg = per_step(lambda s: seg.replay(s[None]))
-    full_proj = per_step(lambda s: proj.replay(s[None]))
+
+    def per_step_episode(rep) -> float:  # one replay call over all the steps, as an annotation runs it
+        runs = []
+        for _ in range(repeats):
+            start = time.perf_counter()
+            rep.replay(states)
+            runs.append((time.perf_counter() - start) / len(states))
+        return statistics.median(runs)
+
+    full_seg = per_step_episode(seg)
+    full_proj = per_step_episode(proj)
     return {"scene_build_s": build, "bare_seg_ms": bare * 1e3, "set_state_ms": set_state * 1e3,
             "render_decode_boxes_ms": decode * 1e3, "replay_seg_ms": full_seg * 1e3, "replay_proj_ms": full_proj * 1e3,
             "steps": len(states)}
