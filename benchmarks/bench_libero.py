@@ -102,8 +102,11 @@ def speed(root: Path, steps: int, repeats: int) -> dict[str, float]:
     resolved = tasks.resolve(ref.path, listing.attrs, None)
     demo = hdf5.read_demo(ref.path, ref.key.rsplit("/", 1)[-1], images=False)
     size = listing.image_size or 128
-    t0 = time.perf_counter()
+    from annotate.sim.libero.scene import LiberoScene
+
     scene = scene_for(resolved.bddl_text, resolved.bddl_path)
+    t0 = time.perf_counter()
+    LiberoScene(scene.bddl_path).close()  # what a worker pays once per task: build + reset
     build = time.perf_counter() - t0
     seg = Replayer(scene, size, BoxMode.segmentation)
     proj = Replayer(scene, size, BoxMode.projection)
