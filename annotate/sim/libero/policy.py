@@ -190,7 +190,7 @@ def turn_knob(scene: LiberoScene, task: Task, fixture: str, on: bool, first: int
     part = next((p for p in scene.objects.parts if p.startswith(fixture + "_") and ("button" in p or "knob" in p)), None)
     if part is None:
         raise ScriptError(f"{fixture} has no knob or button to turn")
-    lo, hi = world_box(scene, scene.objects.parts[part])
+    lo, _ = world_box(scene, scene.objects.parts[part])
     anchor, axis = _hinge(scene, part)
     if abs(axis[2]) < 0.9:
         raise ScriptError(f"the knob of {fixture} does not turn about a vertical axis")
@@ -205,7 +205,6 @@ def turn_knob(scene: LiberoScene, task: Task, fixture: str, on: bool, first: int
         Waypoint("open", first + 1, "grip", OPEN),
         Waypoint("retreat", first + 1, "reach", OPEN, lambda: scene.ee_pos() + np.array([0.0, 0.0, 0.10])),
     ]
-    del hi
     return Script(subtasks, waypoints)
 
 
