@@ -19,6 +19,7 @@ from annotate.commands.clevrskills_generate import EPILOG as GENERATE_EPILOG, ge
 from annotate.commands.clevrskills import clevrskills_app
 from annotate.commands.teleop import teleop_app
 from annotate.commands.hyt import hyt_app
+from annotate.commands.libero import libero_app
 from annotate.commands.validate import validate
 from annotate.commands.view import VIEW_EPILOG, view
 
@@ -40,6 +41,7 @@ clevrskills_app.command("generate", epilog=GENERATE_EPILOG)(generate)
 app.add_typer(clevrskills_app, name="clevrskills")
 app.add_typer(teleop_app, name="teleop")
 app.add_typer(hyt_app, name="hyt")
+app.add_typer(libero_app, name="libero")
 app.command(epilog="Example:\n\n  annotate validate runs/cs3000")(validate)
 app.command(epilog=VIEW_EPILOG)(view)
 

@@ -60,9 +60,10 @@ def per_frame(contents: RrdContents, entity: str, component: str) -> dict[int, A
 
 def test_saved_episodes_read_back_frame_by_frame(sample_dataset: Path, tmp_path: Path) -> None:
     tables = list(iter_episode_tables(sample_dataset))
-    chosen = [0, len(tables) - 1]
+    chosen = sorted({0, len(tables) - 1})  # the first and the last (one when the sample has one)
     rrd = tmp_path / "two.rrd"
-    result = invoke("view", sample_dataset, "--episode", chosen[0], "--episode", chosen[1], "--save", rrd)
+    args = [a for i in chosen for a in ("--episode", i)]
+    result = invoke("view", sample_dataset, *args, "--save", rrd)
     assert result.exit_code == 0, result.output
     assert f"wrote {rrd}" in " ".join(result.output.split())
     contents = read_rrd(rrd)
@@ -103,7 +104,9 @@ def test_saved_episodes_read_back_frame_by_frame(sample_dataset: Path, tmp_path:
         motion = table.column("motion").to_pylist()
         vectors = contents.entities[f"{root}/world/motion"].at("Arrows3D:vectors")
         origins = contents.entities[f"{root}/world/motion"].at("Arrows3D:origins")
-        assert any(m is not None for m in motion) and any(m is None for m in motion)
+        assert any(m is not None for m in motion)
+        moving = table.column("moving").to_pylist()
+        assert [m is not None for m in motion] == moving  # LIBERO moves on every step, others not
         for f in frames:
             if motion[f] is None:
                 assert vectors[f] in (None, []), f
@@ -148,7 +151,8 @@ def test_unknown_episode_and_bad_options_are_usage_errors(sample_dataset: Path, 
     count = len(open_dataset(sample_dataset).episodes)
     result = invoke("view", sample_dataset, "--episode", 999)
     assert result.exit_code == 2
-    assert f"episode 999 not in the dataset; it has episodes 0-{count - 1}" in " ".join(result.output.split())
+    has = "episode 0" if count == 1 else f"episodes 0-{count - 1}"
+    assert f"episode 999 not in the dataset; it has {has}" in " ".join(result.output.split())
     result = invoke("view", sample_dataset, "--port", 9999)
     assert result.exit_code == 2 and "only apply with --web" in result.output
     result = invoke("view", sample_dataset, "--save", tmp_path / "ep.txt")
