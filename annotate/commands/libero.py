@@ -11,6 +11,8 @@ from typing import Annotated, Optional
 import typer
 
 from annotate.commands.common import Images, console, default_workers, fail
+from annotate.llm.cli_options import (LLM, LLMBackend, LLMCache, LLMConcurrency, LLMContextTokens, LLMMaxAttempts,
+                                      LLMRetries, LLMTimeout, LLMUrl)
 from annotate.sources.libero.orientation import Orientation
 
 libero_app = typer.Typer(
@@ -37,9 +39,14 @@ class Variant(str, Enum):
         "  annotate libero --input /data/libero_spatial --out runs/spatial --workers 4\n\n"
         "  annotate libero --input /data/libero_spatial_no_noops --suite libero_spatial --out runs/spatial_ovla\n\n"
         "  annotate libero --input demos/ --boxes projection --images none   # labels only, no render\n\n"
+        "  annotate libero --input /data/libero_10 --llm gemma-2-9b --out runs/long        # local weights (vLLM on a GPU, else transformers)\n\n"
+        "  annotate libero --input /data/libero_goal --llm gemma-2-9b --llm-url http://127.0.0.1:8000/v1 --llm-concurrency 32\n\n"
         "  annotate libero generate --suite libero_spatial --task 0 --demos 5 --out demos/\n\n"
         "Every stored state is replayed in the LIBERO simulator (one scene per task per worker) for the\n"
-        "object boxes and gripper pixel; the plan comes from the task's BDDL goal (--llm none). Frames,\n"
+        "object boxes and gripper pixel; the plan comes from the task's BDDL goal (no --llm), or from the\n"
+        "paper's two prompts to an LLM (--llm), validated, re-asked and, when an answer never validates,\n"
+        "replaced by the grounded plan for that episode; answers are cached (--llm-cache), so a rerun\n"
+        "asks the model nothing. Frames,\n"
         "boxes and pixels share one orientation (--image-orientation; default openvla = raw[::-1, ::-1],\n"
         "the orientation OpenVLA and ECoT use). A killed run resumes when the same command is run again."
     ),
@@ -49,7 +56,15 @@ def libero(
     input: Annotated[Optional[Path], typer.Option("--input", "-i", help="A LIBERO *_demo.hdf5 file or a folder searched recursively. Default: the bundled sample.")] = None,
     out: Annotated[Optional[Path], typer.Option("--out", "-o", help="Output dataset folder. Default: ./annotations/libero.")] = None,
     suite: Annotated[Optional[str], typer.Option(help="Suite of the input's tasks (libero_spatial, libero_object, libero_goal, libero_10, libero_90) for files without data attrs. Default: from the folder name, else any standard suite holding the task.")] = None,
-    llm: Annotated[str, typer.Option(help="Planner: 'none' = the grounded planner (BDDL goal + gripper evidence, no model).")] = "none",
+    llm: LLM = None,
+    llm_url: LLMUrl = None,
+    llm_backend: LLMBackend = "auto",
+    llm_concurrency: LLMConcurrency = 8,
+    llm_cache: LLMCache = None,
+    llm_timeout: LLMTimeout = 120.0,
+    llm_retries: LLMRetries = 4,
+    llm_max_attempts: LLMMaxAttempts = 3,
+    llm_context_tokens: LLMContextTokens = None,
     demos: Annotated[Optional[int], typer.Option(help="Annotate a deterministic subset of N demos (equal shares per task). Default: all.")] = None,
     seed: Annotated[int, typer.Option(help="Seed of the --demos subset.")] = 0,
     workers: Annotated[int, typer.Option(help="Worker processes; each builds a task's scene once (the output is identical for any number).")] = default_workers(),
@@ -72,8 +87,8 @@ def libero(
     from annotate.sources.libero import source
     from annotate.subset import SubsetTooLarge, select
 
-    if llm != "none":
-        fail(f"--llm {llm!r} is not available in this build; use --llm none (the grounded planner)")
+    if llm is not None and llm.strip().lower() == "none":
+        llm = None  # the grounded planner, as without --llm
     if motion_horizon < 1:
         fail("--motion-horizon must be at least 1")
     input_path = (input or resource_dir("data_samples") / "libero").resolve()
@@ -100,6 +115,24 @@ def libero(
         fail(f"{exc} under {input_path}")
     options = source.LiberoOptions(images=images.value, orientation=image_orientation, boxes=boxes.value,
                                    horizon=motion_horizon, thresholds=thresholds, image_size=image_size, suite=suite)
+    planner = None
+    if llm is not None:
+        from dataclasses import replace
+
+        from annotate.llm import LLMSetupError, planner_from_options
+        from annotate.sources.libero.grounded import grounded_plan
+        from annotate.sources.libero.plan_ahead import plan_ahead
+
+        try:
+            planner = planner_from_options(
+                llm, fallback=grounded_plan, llm_url=llm_url, llm_backend=llm_backend, llm_concurrency=llm_concurrency,
+                llm_cache=llm_cache, llm_timeout=llm_timeout, llm_retries=llm_retries,
+                llm_max_attempts=llm_max_attempts, llm_context_tokens=llm_context_tokens)
+        except LLMSetupError as exc:
+            fail(str(exc))
+        options = replace(options, planner=planner)
+        if not _already_complete(out_path, source.source_spec(options), selected, demos, seed):
+            plan_ahead(planner, selected, options, console, show=not quiet)
     try:
         summary = run(
             source.source_spec(options), selected, out_path, workers=workers, listed=len(refs) + len(listing_rejects),
@@ -110,7 +143,25 @@ def libero(
     except UsageError as exc:
         fail(str(exc))
     print_summary(summary, console)
+    if planner is not None:
+        st = planner.stats
+        console.print(f"  LLM {planner.client.model} ({planner.client.backend}): {st.model_calls} model calls, "
+                      f"{st.cache_hits} cached answers, {st.failed_calls} failed calls, "
+                      f"{st.fallbacks} episodes labelled by the grounded fallback in this process "
+                      f"(per-episode provenance: hyt/plan_source, hyt/llm_* in meta/episodes)")
+        planner.close()
     raise typer.Exit(summary.exit_code)
+
+
+def _already_complete(out: Path, spec, selected, demos, seed) -> bool:
+    """True when --out already holds this exact dataset (then nothing needs planning)."""
+    from annotate.dataset import read_manifest
+    from annotate.pipeline import run_fingerprint
+
+    manifest = read_manifest(out)
+    keys = [r.key for r in selected]
+    return bool(manifest and manifest.get("complete")
+                and manifest.get("fingerprint") == run_fingerprint(spec, keys, {"demos": demos, "seed": seed}))
 
 
 @libero_app.command(

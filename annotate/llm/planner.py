@@ -37,23 +37,13 @@ from annotate.llm.prompts import (
     reask_prompt,
     starts_schema,
 )
+from annotate.llm.provenance import PROVENANCE_FIELDS, episode_provenance  # noqa: F401 (re-exported)
 from annotate.llm.types import ChatRequest, ChatResult, LLMClient, Message, Sampling
 from annotate.sources.libero.planner import Plan, PlanningInput
 
 log = logging.getLogger("annotate.llm")
 
 # The per-episode provenance fields (meta/episodes columns hyt/<name>); see episode_provenance().
-PROVENANCE_FIELDS: tuple[str, ...] = (
-    "plan_source",  # "llm" or "grounded": which planner produced the episode's subtasks
-    "llm_model",  # e.g. google/gemma-2-9b-it
-    "llm_backend",  # vllm | transformers | openai-http: the backend that produced the answers used
-    "llm_prompt_hash",  # hash of prompts/llm/{plan,subtasks,reask}.j2
-    "llm_plan_attempts",  # answers asked for the plan prompt (1 = first answer valid)
-    "llm_subtask_attempts",  # answers asked for the step-to-subtask prompt (0 = never reached)
-    "llm_step_table",  # full | ranges | merged: how the timesteps were written into the prompt
-    "llm_fallback_reason",  # "" when the LLM's labels were used, else why the fallback labelled it
-)
-
 Fallback = Callable[[PlanningInput], Plan]
 Dialogue = Generator[ChatRequest, ChatResult, Plan]
 
@@ -67,17 +57,6 @@ class PlannerStats:
     failed_calls: int = 0
     episodes: int = 0
     fallbacks: int = 0
-
-
-def episode_provenance(plan: Plan) -> dict[str, Any]:
-    """Every PROVENANCE_FIELDS entry for one plan, with empty defaults where a planner set none, so
-    the meta/episodes columns have one type whether the LLM or the grounded planner labelled it."""
-    out: dict[str, Any] = {name: "" for name in PROVENANCE_FIELDS}
-    out["llm_plan_attempts"] = 0
-    out["llm_subtask_attempts"] = 0
-    out.update({k: v for k, v in plan.provenance.items() if k in out})
-    out["plan_source"] = plan.source
-    return out
 
 
 class LLMPlanner:
@@ -105,6 +84,12 @@ class LLMPlanner:
         self.context_tokens = context_tokens or client.context_tokens
         self.prompt_hash = prompts_hash()
         self.stats = PlannerStats()
+
+    @property
+    def name(self) -> str:
+        """What the run fingerprint records of this planner (a different model, prompt or
+        attempt budget is a different dataset)."""
+        return f"llm:{self.client.model}:prompts={self.prompt_hash}:attempts={self.max_attempts}"
 
     def __getstate__(self) -> dict[str, Any]:
         state = self.__dict__.copy()

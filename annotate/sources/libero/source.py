@@ -27,6 +27,7 @@ from annotate.motion import MotionThresholds
 from annotate.sources.libero import cot, hdf5, tasks
 from annotate.sources.libero.grounded import GroundedPlanner
 from annotate.sources.libero.orientation import Orientation, orient_boxes, orient_images, orient_points
+from annotate.llm.provenance import PROVENANCE_FIELDS, episode_provenance
 from annotate.sources.libero.planner import Plan, Planner, PlanningInput, StepEntry
 from annotate.sources.libero.primitives import Primitives, finger_opening, motion_primitives
 from annotate.thoughts import task_prompt
@@ -38,7 +39,7 @@ ROBOT_TYPE = "panda"
 STATE_NAMES = ["x", "y", "z", "ax", "ay", "az", "gripper_left", "gripper_right"]  # eef position, axis-angle (base frame), fingers
 ACTION_NAMES = ["dx", "dy", "dz", "drx", "dry", "drz", "gripper"]
 EPISODE_FIELDS = ["source_key", "task_group", "num_objects", "success", "num_subtasks", "source_fingerprint",
-                  "suite", "variant", "plan_source", "planner"]
+                  "suite", "variant", *PROVENANCE_FIELDS, "planner"]
 # Replayed and stored end-effector positions may differ by float noise; beyond this the states
 # belong to another model (wrong task or BDDL) and the labels would be wrong.
 EE_MISMATCH_M = 0.01
@@ -243,7 +244,7 @@ def annotated(ep: ReplayedEpisode, plan: Plan, options: LiberoOptions) -> Annota
         "source_key": ref.key, "task_group": ref.group, "num_objects": ref.num_objects,
         "success": bool(_success(ref.path, demo_key)), "num_subtasks": len(segments),
         "source_fingerprint": f"{hdf5.signature(ref.path)}:{demo_key}", "suite": ep.resolved.suite or "",
-        "variant": ep.variant, "plan_source": plan.source,
+        "variant": ep.variant, **episode_provenance(plan),
         "planner": json.dumps(plan.provenance, sort_keys=True, default=str),
     }
     return AnnotatedEpisode(ref=ref, task=ep.resolved.task.language, columns=columns, segments=segments, episode=episode)
