@@ -2,14 +2,12 @@
 
 from __future__ import annotations
 
-import shlex
-import sys
 from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
 
-from annotate.commands.common import Images, console, default_workers, fail
+from annotate.commands.common import Images, default_workers, fail, no_episodes, run_or_fail, select_or_fail
 
 clevrskills_app = typer.Typer(
     help="Annotate ClevrSkills demos (native traj_* folders) with the oracle's subtasks and motion directions.",
@@ -47,10 +45,8 @@ def clevrskills(
     if ctx.invoked_subcommand is not None:
         return
     from annotate.motion import MotionThresholds
-    from annotate.pipeline import UsageError, print_summary, run
     from annotate.resources import resource_dir
     from annotate.sources.clevrskills import source
-    from annotate.subset import SubsetTooLarge, select
 
     input_path = (input or resource_dir("data_samples") / "clevrskills").resolve()
     out_path = (out or Path("annotations") / "clevrskills").resolve()
@@ -62,21 +58,10 @@ def clevrskills(
     except (ValueError, FileNotFoundError) as exc:
         fail(str(exc))
     if not refs:
-        fail(f"no usable traj_* episode folders under {input_path}"
-              + (f" ({len(listing_rejects)} rejected, e.g. {listing_rejects[0]['file']}: {listing_rejects[0]['reason']})" if listing_rejects else ""))
-    try:
-        selected = select(refs, demos, seed)
-    except SubsetTooLarge as exc:
-        fail(f"{exc} under {input_path}")
+        no_episodes(input_path, "traj_* episode folders", listing_rejects)
+    selected = select_or_fail(refs, demos, seed, input_path)
     options = source.ClevrSkillsOptions(images=images.value, image_size=image_size, thresholds=thresholds)
-    try:
-        summary = run(
-            source.source_spec(options), selected, out_path, workers=workers, listed=len(refs) + len(listing_rejects),
-            listing_rejects=listing_rejects, selection={"demos": demos, "seed": seed}, input_path=input_path,
-            command=shlex.join(["annotate", *sys.argv[1:]]), file_mb=file_mb, overwrite=overwrite,
-            console=console, progress=not quiet,
-        )
-    except UsageError as exc:
-        fail(str(exc))
-    print_summary(summary, console)
+    summary = run_or_fail(source.source_spec(options), selected, refs=refs, listing_rejects=listing_rejects,
+                          input_path=input_path, out_path=out_path, demos=demos, seed=seed, workers=workers,
+                          file_mb=file_mb, overwrite=overwrite, quiet=quiet)
     raise typer.Exit(summary.exit_code)

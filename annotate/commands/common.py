@@ -3,10 +3,18 @@
 from __future__ import annotations
 
 import os
+import shlex
+import sys
 from enum import Enum
+from pathlib import Path
+from typing import TYPE_CHECKING
 
 import typer
 from rich.console import Console
+
+if TYPE_CHECKING:
+    from annotate.episode import EpisodeRef
+    from annotate.pipeline import RunSummary, SourceSpec
 
 console = Console(stderr=True)
 
@@ -25,3 +33,41 @@ def fail(message: str, code: int = 2) -> None:
     """Print a usage error (what is wrong and what to do) and exit with status 2."""
     console.print(f"[bold red]error:[/] {message}")
     raise typer.Exit(code)
+
+
+def no_episodes(input_path: Path, what: str, listing_rejects: list[dict[str, str]]) -> None:
+    """Fail because the input holds no usable episode, showing the first listing reject."""
+    example = (f" ({len(listing_rejects)} rejected, e.g. {listing_rejects[0]['file']}: {listing_rejects[0]['reason']})"
+               if listing_rejects else "")
+    fail(f"no usable {what} under {input_path}{example}")
+
+
+def select_or_fail(refs: list[EpisodeRef], demos: int | None, seed: int, input_path: Path) -> list[EpisodeRef]:
+    """The --demos subset, or a usage error saying how many episodes the input holds."""
+    from annotate.subset import SubsetTooLarge, select
+
+    try:
+        return select(refs, demos, seed)
+    except SubsetTooLarge as exc:
+        fail(f"{exc} under {input_path}")
+        raise  # unreachable: fail() exits
+
+
+def run_or_fail(spec: SourceSpec, selected: list[EpisodeRef], *, refs: list[EpisodeRef],
+                listing_rejects: list[dict[str, str]], input_path: Path, out_path: Path, demos: int | None,
+                seed: int, workers: int, file_mb: float, overwrite: bool, quiet: bool) -> RunSummary:
+    """Run the pipeline for a source command, print the summary, and return it (usage errors exit 2)."""
+    from annotate.pipeline import UsageError, print_summary, run
+
+    try:
+        summary = run(
+            spec, selected, out_path, workers=workers, listed=len(refs) + len(listing_rejects),
+            listing_rejects=listing_rejects, selection={"demos": demos, "seed": seed}, input_path=input_path,
+            command=shlex.join(["annotate", *sys.argv[1:]]), file_mb=file_mb, overwrite=overwrite,
+            console=console, progress=not quiet,
+        )
+    except UsageError as exc:
+        fail(str(exc))
+        raise  # unreachable: fail() exits
+    print_summary(summary, console)
+    return summary

@@ -2,15 +2,13 @@
 
 from __future__ import annotations
 
-import shlex
-import sys
 from enum import Enum
 from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
 
-from annotate.commands.common import Images, console, default_workers, fail
+from annotate.commands.common import Images, console, default_workers, fail, no_episodes, run_or_fail, select_or_fail
 from annotate.llm.cli_options import (LLM, LLMBackend, LLMCache, LLMConcurrency, LLMContextTokens, LLMMaxAttempts,
                                       LLMRetries, LLMTimeout, LLMUrl)
 from annotate.sources.libero.orientation import Orientation
@@ -82,10 +80,8 @@ def libero(
     if ctx.invoked_subcommand is not None:
         return
     from annotate.motion import MotionThresholds
-    from annotate.pipeline import UsageError, print_summary, run
     from annotate.resources import resource_dir
     from annotate.sources.libero import source
-    from annotate.subset import SubsetTooLarge, select
 
     if llm is not None and llm.strip().lower() == "none":
         llm = None  # the grounded planner, as without --llm
@@ -104,15 +100,11 @@ def libero(
     except (ValueError, FileNotFoundError, ImportError) as exc:
         fail(str(exc))
     if not refs:
-        fail(f"no usable LIBERO demo files (*.hdf5) under {input_path}"
-             + (f" ({len(listing_rejects)} rejected, e.g. {listing_rejects[0]['file']}: {listing_rejects[0]['reason']})" if listing_rejects else ""))
+        no_episodes(input_path, "LIBERO demo files (*.hdf5)", listing_rejects)
     if images is Images.jpeg and not sizes:
         fail(f"the demos under {input_path} store no obs/agentview_rgb frames; use --images none for labels only")
     image_size = int(max(sizes, key=lambda s: sizes[s])) if sizes else 128
-    try:
-        selected = select(refs, demos, seed)
-    except SubsetTooLarge as exc:
-        fail(f"{exc} under {input_path}")
+    selected = select_or_fail(refs, demos, seed, input_path)
     options = source.LiberoOptions(images=images.value, orientation=image_orientation, boxes=boxes.value,
                                    horizon=motion_horizon, thresholds=thresholds, image_size=image_size, suite=suite)
     planner = None
@@ -133,16 +125,9 @@ def libero(
         options = replace(options, planner=planner)
         if not _already_complete(out_path, source.source_spec(options), selected, demos, seed):
             plan_ahead(planner, selected, options, console, show=not quiet)
-    try:
-        summary = run(
-            source.source_spec(options), selected, out_path, workers=workers, listed=len(refs) + len(listing_rejects),
-            listing_rejects=listing_rejects, selection={"demos": demos, "seed": seed}, input_path=input_path,
-            command=shlex.join(["annotate", *sys.argv[1:]]), file_mb=file_mb, overwrite=overwrite,
-            console=console, progress=not quiet,
-        )
-    except UsageError as exc:
-        fail(str(exc))
-    print_summary(summary, console)
+    summary = run_or_fail(source.source_spec(options), selected, refs=refs, listing_rejects=listing_rejects,
+                          input_path=input_path, out_path=out_path, demos=demos, seed=seed, workers=workers,
+                          file_mb=file_mb, overwrite=overwrite, quiet=quiet)
     if planner is not None:
         st = planner.stats
         console.print(f"  LLM {planner.client.model} ({planner.client.backend}): {st.model_calls} model calls, "

@@ -2,15 +2,13 @@
 
 from __future__ import annotations
 
-import shlex
-import sys
 from enum import Enum
 from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
 
-from annotate.commands.common import Images, console, default_workers, fail
+from annotate.commands.common import Images, console, default_workers, fail, no_episodes, run_or_fail, select_or_fail
 
 SAMPLE_DATASETS = ("lerobot_v3", "plain")
 
@@ -124,20 +122,17 @@ def teleop(
 def _annotate_one(input_path: Path, out_path: Path, specs: dict[str, str | None], settings: dict, *, demos: int | None,
                   seed: int, workers: int, file_mb: float, overwrite: bool, quiet: bool) -> int:
     """Annotate one input into one dataset; returns the exit status."""
-    from annotate.pipeline import UsageError, print_summary, run
     from annotate.sources.teleop import source
     from annotate.sources.teleop.columns import ColumnError
     from annotate.sources.teleop.layout import LayoutError
     from annotate.sources.teleop.summary import filtered_counts, print_teleop_summary
-    from annotate.subset import SubsetTooLarge, select
 
     try:
         layout, refs, listing_rejects = source.open_input(input_path)
     except LayoutError as exc:
         fail(str(exc))
     if not refs:
-        fail(f"no usable episodes in {input_path}"
-             + (f" ({len(listing_rejects)} rejected, e.g. {listing_rejects[0]['file']}: {listing_rejects[0]['reason']})" if listing_rejects else ""))
+        no_episodes(input_path, "episodes", listing_rejects)
     try:
         options = source.make_options(layout, specs, **settings)
     except (ColumnError, ValueError) as exc:
@@ -148,19 +143,9 @@ def _annotate_one(input_path: Path, out_path: Path, specs: dict[str, str | None]
             console.print(f"[yellow]note[/]: columns not in every episode file are not passed through: {', '.join(partial)}")
     if settings["images"] == "jpeg" and options.camera is None:
         console.print(f"[yellow]note[/]: {input_path} has no camera; writing labels only")
-    try:
-        selected = select(refs, demos, seed)
-    except SubsetTooLarge as exc:
-        fail(f"{exc} in {input_path}")
-    try:
-        summary = run(
-            source.source_spec(options), selected, out_path, workers=workers, listed=len(refs) + len(listing_rejects),
-            listing_rejects=listing_rejects, selection={"demos": demos, "seed": seed}, input_path=input_path,
-            command=shlex.join(["annotate", *sys.argv[1:]]), file_mb=file_mb, overwrite=overwrite,
-            console=console, progress=not quiet,
-        )
-    except UsageError as exc:
-        fail(str(exc))
-    print_summary(summary, console)
+    selected = select_or_fail(refs, demos, seed, input_path)
+    summary = run_or_fail(source.source_spec(options), selected, refs=refs, listing_rejects=listing_rejects,
+                          input_path=input_path, out_path=out_path, demos=demos, seed=seed, workers=workers,
+                          file_mb=file_mb, overwrite=overwrite, quiet=quiet)
     print_teleop_summary(filtered_counts(out_path), layout.kind, options, console)
     return summary.exit_code

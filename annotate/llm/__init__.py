@@ -16,7 +16,8 @@ from annotate.llm.answers import AnswerError, PlanAnswer, parse_plan, parse_star
 from annotate.llm.cache import ResponseCache, request_key
 from annotate.llm.factory import default_cache_dir, make_client, planner_from_options
 from annotate.llm.models import MODEL_ALIASES, locate_weights, resolve_model
-from annotate.llm.planner import PROVENANCE_FIELDS, LLMPlanner, PlannerStats, episode_provenance
+from annotate.llm.planner import LLMPlanner, PlannerStats
+from annotate.llm.provenance import PROVENANCE_FIELDS, episode_provenance
 from annotate.llm.types import ChatRequest, ChatResult, LLMClient, LLMSetupError, Message, Sampling
 
 __all__ = [

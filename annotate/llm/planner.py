@@ -37,7 +37,6 @@ from annotate.llm.prompts import (
     reask_prompt,
     starts_schema,
 )
-from annotate.llm.provenance import PROVENANCE_FIELDS, episode_provenance  # noqa: F401 (re-exported)
 from annotate.llm.types import ChatRequest, ChatResult, LLMClient, Message, Sampling
 from annotate.sources.libero.planner import Plan, PlanningInput
 

@@ -11,7 +11,7 @@ import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -21,6 +21,9 @@ from annotate.sources.clevrskills import native
 from annotate.sources.clevrskills.oracle import oracle_segments, resolve_placeholders
 from annotate.thoughts import render, step_labels, task_prompt
 from annotate.video import decode_frames, jpeg_bytes
+
+if TYPE_CHECKING:
+    from annotate.pipeline import SourceSpec
 
 NAME = "clevrskills"
 FPS = 20

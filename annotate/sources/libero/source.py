@@ -18,7 +18,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -32,6 +32,9 @@ from annotate.sources.libero.planner import Plan, Planner, PlanningInput, StepEn
 from annotate.sources.libero.primitives import Primitives, finger_opening, motion_primitives
 from annotate.thoughts import task_prompt
 from annotate.video import jpeg_bytes
+
+if TYPE_CHECKING:
+    from annotate.pipeline import SourceSpec
 
 NAME = "libero"
 FPS = 20

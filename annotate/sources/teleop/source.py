@@ -31,7 +31,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pyarrow as pa
@@ -49,6 +49,9 @@ from annotate.sources.teleop.layout import LEROBOT_INDEX_COLUMNS, PLAIN, Camera,
 from annotate.sources.teleop.resample import TimestampError, resample
 from annotate.sources.teleop.rotations import quat_to_rpy, wrap_angle
 from annotate.thoughts import step_labels, task_prompt
+
+if TYPE_CHECKING:
+    from annotate.pipeline import SourceSpec
 
 NAME = "teleop"
 STATE_NAMES = ["x", "y", "z", "roll", "pitch", "yaw", "gripper"]
