@@ -48,6 +48,10 @@ DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
 EPISODES_PATH = "meta/episodes/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
 INDEX_COLUMNS = ("episode_index", "index", "task_index")
 STATS_FEATURES = ("observation.state", "action")
+# A data file also closes after this many episodes (row groups): a Parquet writer keeps every row
+# group's metadata in memory until the file closes, so this bounds the writer's memory when
+# episodes are small (labels only) and the size limit alone would put thousands in one file.
+MAX_EPISODES_PER_FILE = 500
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:
@@ -190,6 +194,7 @@ class _ShardWriter:
         self.schema = schema.with_metadata({**(schema.metadata or {}), b"huggingface": json.dumps(hf).encode()})
         self.compression = {f.name: ("none" if f.type == IMAGE_TYPE else "zstd") for f in schema}
         self.file_counter = -1
+        self.row_groups = 0
         self.writer: pq.ParquetWriter | None = None
         self.sink: pa.OSFile | None = None
 
@@ -200,6 +205,7 @@ class _ShardWriter:
     def _open(self) -> None:
         self.close()
         self.file_counter += 1
+        self.row_groups = 0
         chunk, file = self.location
         path = self.root / DATA_PATH.format(chunk_index=chunk, file_index=file)
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -210,8 +216,10 @@ class _ShardWriter:
         )
 
     def write(self, table: pa.Table) -> tuple[int, int]:
-        if self.writer is None or self.sink.tell() >= self.file_mb * 1024 * 1024:
+        if (self.writer is None or self.sink.tell() >= self.file_mb * 1024 * 1024
+                or self.row_groups >= MAX_EPISODES_PER_FILE):
             self._open()
+        self.row_groups += 1
         self.writer.write_table(table.cast(self.schema), row_group_size=max(len(table), 1))
         return self.location
 
@@ -237,21 +245,25 @@ def assemble(
     build = out / BUILDING
     shutil.rmtree(build, ignore_errors=True)
     build.mkdir(parents=True)
-    sidecars = [staging.sidecar(k) for k in ordered_keys]
-    ok = [(k, s) for k, s in zip(ordered_keys, sidecars) if s is not None and s["status"] == "ok"]
+    ok_keys = [k for k in ordered_keys if (staging.sidecar(k) or {}).get("status") == "ok"]
 
+    # Pass 1 over the sidecars: the range of every feature, which the quantile histograms need.
     running = {}
     for name in STATS_FEATURES:
-        lo = np.min([s["stats"][name]["min"] for _, s in ok], axis=0) if ok else np.zeros(1)
-        hi = np.max([s["stats"][name]["max"] for _, s in ok], axis=0) if ok else np.zeros(1)
-        running[name] = RunningStats(lo, hi)
+        lo = hi = None
+        for k in ok_keys:
+            st = staging.sidecar(k)["stats"][name]
+            lo = np.asarray(st["min"]) if lo is None else np.minimum(lo, st["min"])
+            hi = np.asarray(st["max"]) if hi is None else np.maximum(hi, st["max"])
+        running[name] = RunningStats(lo if lo is not None else np.zeros(1), hi if hi is not None else np.zeros(1))
     scalar_stats = {name: RunningStats() for name in ("timestamp", "frame_index", "episode_index", "index", "task_index")}
 
     shards = _ShardWriter(build, spec.schema, spec.file_mb)
     tasks: dict[str, int] = {}
     episodes: list[dict[str, Any]] = []
     offset = 0
-    for episode_index, (key, sidecar) in enumerate(ok):
+    for episode_index, key in enumerate(ok_keys):
+        sidecar = staging.sidecar(key)
         table = staging.table(key)
         n = len(table)
         task_index = tasks.setdefault(sidecar["task"], len(tasks))
@@ -294,7 +306,7 @@ def assemble(
     _write_tasks(meta / "tasks.parquet", tasks)
     _write_episodes(build / EPISODES_PATH.format(chunk_index=0, file_index=0), episodes, episode_fields)
     stats = {name: rs.to_json() for name, rs in {**running, **scalar_stats}.items()}
-    if not ok:
+    if not ok_keys:
         stats = {}
     atomic_write_json(meta / "stats.json", stats)
     info = _info_json(spec, len(episodes), offset, len(tasks), shards.file_counter + 1)

@@ -62,15 +62,14 @@ def direction_codes(displacement: np.ndarray, thresholds: MotionThresholds = Mot
         raise ValueError(f"displacement must have shape (N, 3), got {d.shape}")
     close = thresholds.close_cm / 100.0
     axis = thresholds.axis_cm / 100.0
-    absd = np.abs(d)
-    speaks = absd >= axis
+    speaks = np.abs(d) >= axis
     far = np.einsum("ij,ij->i", d, d) >= close * close
     # A step far enough to move but with no axis over the threshold: the dominant axis speaks.
     silent = np.flatnonzero(far & ~speaks.any(axis=1))
     if silent.size:
-        speaks[silent, absd[silent].argmax(axis=1)] = True
+        speaks[silent, np.abs(d[silent]).argmax(axis=1)] = True
     speaks &= far[:, None]
-    return ((np.sign(d) * speaks) @ _CODE_WEIGHTS + 13).astype(np.int8)
+    return (np.copysign(speaks, d) @ _CODE_WEIGHTS + 13).astype(np.int8)
 
 
 def direction_words(displacement: np.ndarray, thresholds: MotionThresholds = MotionThresholds()) -> np.ndarray:

@@ -210,7 +210,7 @@ def run(
         for ref in selected:
             sc = staging.sidecar(ref.key)
             if sc is not None and sc.get("signature") == ref.signature:
-                sidecars[ref.key] = sc
+                sidecars[ref.key] = _summary_of(sc)
             else:
                 pending.append(ref)
         resumed = len(sidecars)
@@ -239,7 +239,7 @@ def run(
             "counts": {"listed": listed, "selected": len(selected), "annotated": len(ok),
                        "rejected": len(rejects), "frames": frames},
             "rejects": rejects,
-            "source_fingerprints": {s["key"]: s["episode"].get("source_fingerprint") for s in ok},
+            "source_fingerprints": {s["key"]: s["source_fingerprint"] for s in ok},
             "run": {"workers": workers, "started": staging.run().get("started"), "finished": _now(),
                     "resumed_episodes": resumed, "annotated_this_run": done_now,
                     "elapsed_s": round(elapsed, 3),
@@ -265,7 +265,7 @@ def _map(spec: SourceSpec, schema: pa.Schema, out: Path, pending: list[EpisodeRe
 
         def finished(result: dict[str, Any]) -> None:
             nonlocal rejected
-            sidecars[result["key"]] = result
+            sidecars[result["key"]] = _summary_of(result)
             rejected += result["status"] == "rejected"
             n = len(sidecars) - done
             rate = n / max(time.perf_counter() - started, 1e-9)
@@ -290,6 +290,15 @@ def _map(spec: SourceSpec, schema: pa.Schema, out: Path, pending: list[EpisodeRe
                     nxt = next(queue, None)
                     if nxt is not None:
                         inflight.add(pool.submit(_work, nxt, spec, schema, out))
+
+
+def _summary_of(sidecar: dict[str, Any]) -> dict[str, Any]:
+    """What the run keeps in memory of a staged episode: the writer rereads the rest from disk, so
+    memory stays flat in the number of episodes."""
+    keep = ("key", "status", "length", "file", "reason", "signature")
+    out = {k: sidecar[k] for k in keep if k in sidecar}
+    out["source_fingerprint"] = sidecar.get("episode", {}).get("source_fingerprint")
+    return out
 
 
 def _now() -> str:

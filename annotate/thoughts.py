@@ -16,7 +16,7 @@ import jinja2
 import numpy as np
 
 from annotate.episode import Segment
-from annotate.motion import PHRASES, MotionThresholds, direction_codes, displacement_to_segment_end
+from annotate.motion import PHRASES, MotionThresholds, direction_codes
 from annotate.resources import resource_dir
 
 
@@ -44,7 +44,10 @@ def template_hash(*templates: str) -> str:
     return h.hexdigest()[:16]
 
 
-@lru_cache(maxsize=65536)
+_PHRASE_LIST = PHRASES.tolist()
+
+
+@lru_cache(maxsize=4096)
 def _thought(subtask: str, move: str | None) -> str:
     """Rendered once per distinct pair per process: subtasks repeat across episodes."""
     return render("thought.j2", subtask=subtask, move=move)
@@ -66,35 +69,37 @@ def step_labels(
     `positions` are the T+1 end-effector positions (world frame, metres) of the observations.
     Returns the schema's subtask, subtask_index, subtask_kind, moving, move, thought columns and
     `motion` as (values, moving mask), each of length T; move / thought hold None where null.
+    Written for few numpy calls per episode: a call costs about a microsecond, a step a few
+    nanoseconds, so an episode's fixed cost is what limits labelling throughput.
     """
-    bounds = np.array([(s.start, s.stop, s.moving) for s in segments], dtype=np.int64)
-    starts, stops, moving_seg = bounds[:, 0], bounds[:, 1], bounds[:, 2].astype(bool)
-    lengths = stops - starts
+    lengths = [s.stop - s.start for s in segments]
+    if segments[0].start != 0 or any(a.stop != b.start for a, b in zip(segments, segments[1:])):
+        raise ValueError("segments must tile the steps 0..T without gaps")
+    num_steps = segments[-1].stop
+    if positions.shape[0] != num_steps + 1:
+        raise ValueError(f"{positions.shape[0]} positions for {num_steps} steps; expected T+1")
     seg_of_step = np.repeat(np.arange(len(segments), dtype=np.int32), lengths)
-    moving = np.repeat(moving_seg, lengths)
-
-    displacement = displacement_to_segment_end(positions, starts, stops)
+    moving = np.repeat(np.array([s.moving for s in segments]), lengths)
+    # d[t] = p[end of t's segment] - p[t], the end being the observation after its last action
+    displacement = positions[np.repeat(np.array([s.stop for s in segments]), lengths)] - positions[:num_steps]
     codes = direction_codes(displacement, thresholds).astype(np.int32)
     codes[~moving] = -1
 
-    texts = np.array([s.text for s in segments], dtype=object)
-    kinds = np.array([s.kind for s in segments], dtype=object)
+    text_list = [s.text for s in segments]
     # One render per run of equal (segment, direction): a handful per episode.
     pair = seg_of_step * 32 + codes
-    run_start = np.flatnonzero(np.concatenate(([True], pair[1:] != pair[:-1])))
-    run_len = np.diff(np.append(run_start, len(pair)))
+    run_start = np.flatnonzero(np.diff(pair, prepend=-1))
     run_text = [
-        _thought(texts[seg_of_step[i]], PHRASES[codes[i]] if codes[i] >= 0 else None) for i in run_start.tolist()
+        _thought(text_list[seg], _PHRASE_LIST[code] if code >= 0 else None)
+        for seg, code in zip(seg_of_step[run_start].tolist(), codes[run_start].tolist())
     ]
-    thought = np.repeat(np.array(run_text, dtype=object), run_len)
-
-    move = np.where(moving, PHRASES[codes], None)  # codes are -1 off moving steps: masked here
+    thought = np.repeat(np.array(run_text, dtype=object), np.diff(run_start, append=num_steps))
     return {
         "thought": thought,
-        "subtask": texts[seg_of_step],
+        "subtask": np.array(text_list, dtype=object)[seg_of_step],
         "subtask_index": seg_of_step,
-        "subtask_kind": kinds[seg_of_step],
+        "subtask_kind": np.array([s.kind for s in segments], dtype=object)[seg_of_step],
         "moving": moving,
-        "move": move,
+        "move": np.where(moving, PHRASES[codes], None),  # codes are -1 off moving steps: masked here
         "motion": (displacement.astype(np.float32), moving),  # values, and where they are not null
     }

@@ -26,7 +26,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from annotate.episode import Segment  # noqa: E402
+from annotate.sources.clevrskills.oracle import oracle_segments  # noqa: E402
 from annotate.motion import MotionThresholds, direction_codes, displacement_to_segment_end  # noqa: E402
 from annotate.sources.clevrskills import kinematic, native  # noqa: E402
 from annotate.thoughts import step_labels  # noqa: E402
@@ -56,23 +56,26 @@ def bench_labelling(total_steps: int = 2_000_000) -> list[list[str]]:
     direction_codes(d, MotionThresholds())
     motion_s = time.perf_counter() - t0
 
-    # full per-episode labelling (segments -> subtask / move / motion / thought columns)
-    names = ["move to the red cube", "pick up the red cube", "carry the red cube to the blue bowl",
-             "place the red cube on the blue bowl", "release the red cube"]
-    ep_len = 100
-    episodes = n // ep_len
-    seg_lists = []
-    for e in range(episodes):
-        cuts = np.sort(rng.choice(np.arange(1, ep_len), size=10, replace=False))
-        bounds = [0, *cuts.tolist(), ep_len]
-        seg_lists.append([Segment(a, b, "move", names[i % 5], i % 2 == 0) for i, (a, b) in enumerate(zip(bounds, bounds[1:]))])
+    # full per-episode labelling (segments -> subtask / move / motion / thought columns) on real
+    # episodes: the bundled ManiSkill3-generated demos (their oracle segments and EE paths)
+    from annotate.resources import resource_dir
+
+    episodes = []
+    for folder in sorted(p for p in (resource_dir("data_samples") / "clevrskills").rglob("traj_*") if p.is_dir()):
+        ep = native.read_episode(folder)
+        episodes.append((oracle_segments(ep.trace), ep.ee_pose[:, :3]))
+    reps = max(1, total_steps // sum(len(p) - 1 for _, p in episodes))
+    for segs, pos in episodes:  # warm the per-process thought cache, as a worker's first episodes do
+        step_labels(segs, pos, MotionThresholds())
     t0 = time.perf_counter()
-    for e, segs in enumerate(seg_lists):
-        step_labels(segs, positions[e * ep_len: e * ep_len + ep_len + 1], MotionThresholds())
+    for _ in range(reps):
+        for segs, pos in episodes:
+            step_labels(segs, pos, MotionThresholds())
     full_s = time.perf_counter() - t0
-    steps_full = episodes * ep_len
+    steps_full = reps * sum(len(p) - 1 for _, p in episodes)
+    mean_len = steps_full / (reps * len(episodes))
     return [["motion words (vectorised over all steps)", f"{n:,}", f"{n / motion_s:,.0f}", f"{n / motion_s / 1e6:.1f}x"],
-            ["motion + subtask + thought columns, per 100-step episode", f"{steps_full:,}", f"{steps_full / full_s:,.0f}",
+            [f"motion + subtask + thought columns, one call per episode (bundled demos, {mean_len:.0f} steps on average)", f"{steps_full:,}", f"{steps_full / full_s:,.0f}",
              f"{steps_full / full_s / 1e6:.2f}x"]]
 
 
