@@ -7,7 +7,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from annotate.commands.common import Images, default_workers, fail, no_episodes, run_or_fail, select_or_fail
+from annotate.commands.common import AxisCm, FileMb, Images, Overwrite, Quiet, SubsetSeed, default_workers, fail, no_episodes, run_or_fail, select_or_fail
 
 clevrskills_app = typer.Typer(
     help="Annotate ClevrSkills demos (native traj_* folders) with the oracle's subtasks and motion directions.",
@@ -31,15 +31,15 @@ def clevrskills(
     input: Annotated[Optional[Path], typer.Option("--input", "-i", help="Folder searched recursively for traj_* episodes. Default: the bundled samples.")] = None,
     out: Annotated[Optional[Path], typer.Option("--out", "-o", help="Output dataset folder. Default: ./annotations/clevrskills.")] = None,
     demos: Annotated[Optional[int], typer.Option(help="Annotate a stratified, nested subset of N demos (per task group 25% 2 objects, 50% 3, 25% 4). Default: all.")] = None,
-    seed: Annotated[int, typer.Option(help="Seed of the --demos subset.")] = 0,
+    seed: SubsetSeed = 0,
     workers: Annotated[int, typer.Option(help="Worker processes (the output is identical for any number).")] = default_workers(),
     images: Annotated[Images, typer.Option(help="jpeg: store the base camera frame per step; none: labels only.")] = Images.jpeg,
     image_size: Annotated[int, typer.Option(help="Side of the stored square frames, pixels.")] = 224,
     close_cm: Annotated[float, typer.Option(help="Under this distance to the subtask's end the motion word is 'close'.")] = 1.0,
-    axis_cm: Annotated[float, typer.Option(help="An axis gets a word (forward/backward, left/right, up/down) when its displacement passes this.")] = 1.0,
-    file_mb: Annotated[float, typer.Option(help="Start a new data file once one passes this size (LeRobot's data_files_size_in_mb).")] = 100.0,
-    overwrite: Annotated[bool, typer.Option(help="Replace a dataset already in --out.")] = False,
-    quiet: Annotated[bool, typer.Option(help="No progress bar.")] = False,
+    axis_cm: AxisCm = 1.0,
+    file_mb: FileMb = 100.0,
+    overwrite: Overwrite = False,
+    quiet: Quiet = False,
 ) -> None:
     """Annotate ClevrSkills demos: subtasks from the oracle trace, motion direction, gripper state."""
     if ctx.invoked_subcommand is not None:

@@ -7,7 +7,7 @@ import shlex
 import sys
 from enum import Enum
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 from rich.console import Console
@@ -17,6 +17,14 @@ if TYPE_CHECKING:
     from annotate.pipeline import RunSummary, SourceSpec
 
 console = Console(stderr=True)
+
+
+# Options every source command takes, declared once (defaults stay at each parameter, as Typer wants).
+SubsetSeed = Annotated[int, typer.Option("--seed", help="Seed of the --demos subset.")]
+AxisCm = Annotated[float, typer.Option("--axis-cm", help="An axis gets a word (forward/backward, left/right, up/down) when its displacement passes this.")]
+FileMb = Annotated[float, typer.Option("--file-mb", help="Start a new data file once one passes this size (LeRobot's data_files_size_in_mb).")]
+Overwrite = Annotated[bool, typer.Option("--overwrite/--no-overwrite", help="Replace a dataset already in --out.")]
+Quiet = Annotated[bool, typer.Option("--quiet/--no-quiet", help="No progress bar.")]
 
 
 class Images(str, Enum):

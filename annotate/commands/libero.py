@@ -8,7 +8,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from annotate.commands.common import Images, console, default_workers, fail, no_episodes, run_or_fail, select_or_fail
+from annotate.commands.common import AxisCm, FileMb, Images, Overwrite, Quiet, SubsetSeed, console, default_workers, fail, no_episodes, run_or_fail, select_or_fail
 from annotate.llm.cli_options import (LLM, LLMBackend, LLMCache, LLMConcurrency, LLMContextTokens, LLMMaxAttempts,
                                       LLMRetries, LLMTimeout, LLMUrl)
 from annotate.sources.libero.orientation import Orientation
@@ -64,17 +64,17 @@ def libero(
     llm_max_attempts: LLMMaxAttempts = 3,
     llm_context_tokens: LLMContextTokens = None,
     demos: Annotated[Optional[int], typer.Option(help="Annotate a deterministic subset of N demos (equal shares per task). Default: all.")] = None,
-    seed: Annotated[int, typer.Option(help="Seed of the --demos subset.")] = 0,
+    seed: SubsetSeed = 0,
     workers: Annotated[int, typer.Option(help="Worker processes; each builds a task's scene once (the output is identical for any number).")] = default_workers(),
     images: Annotated[Images, typer.Option(help="jpeg: store the agentview and wrist frames per step; none: labels only.")] = Images.jpeg,
     image_orientation: Annotated[Orientation, typer.Option(help="openvla: raw[::-1, ::-1] (OpenVLA / ECoT); upright: raw[::-1]; raw: as stored (upside down). Boxes and gripper pixel follow it.")] = Orientation.openvla,
     boxes: Annotated[Boxes, typer.Option(help="segmentation: tight boxes of the visible pixels (one render per step); projection: projected geom boxes, no render (faster, looser, ignores occlusion).")] = Boxes.segmentation,
     motion_horizon: Annotated[int, typer.Option(help="Steps ahead the MOVE primitive looks (ECoT uses a few steps).")] = 5,
     close_cm: Annotated[float, typer.Option(help="Under this displacement over the horizon the hand counts as still ('stop').")] = 1.0,
-    axis_cm: Annotated[float, typer.Option(help="An axis gets a word (forward/backward, left/right, up/down) when its displacement passes this.")] = 1.0,
-    file_mb: Annotated[float, typer.Option(help="Start a new data file once one passes this size (LeRobot's data_files_size_in_mb).")] = 100.0,
-    overwrite: Annotated[bool, typer.Option(help="Replace a dataset already in --out.")] = False,
-    quiet: Annotated[bool, typer.Option(help="No progress bar.")] = False,
+    axis_cm: AxisCm = 1.0,
+    file_mb: FileMb = 100.0,
+    overwrite: Overwrite = False,
+    quiet: Quiet = False,
 ) -> None:
     """Annotate LIBERO demos: simulator replay for boxes and gripper pixels, grounded plan, the paper's CoT."""
     if ctx.invoked_subcommand is not None:

@@ -8,7 +8,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from annotate.commands.common import Images, console, default_workers, fail, no_episodes, run_or_fail, select_or_fail
+from annotate.commands.common import AxisCm, FileMb, Images, Overwrite, Quiet, SubsetSeed, console, default_workers, fail, no_episodes, run_or_fail, select_or_fail
 
 SAMPLE_DATASETS = ("lerobot_v3", "plain")
 
@@ -74,13 +74,13 @@ def teleop(
     camera: Annotated[Optional[str], typer.Option(help="The camera written as observation.images.base. Default: the first one.")] = None,
     image_size: Annotated[int, typer.Option(help="Side of the stored square base-camera frames, pixels.")] = 224,
     close_cm: Annotated[float, typer.Option(help="Under this distance to the subtask's end the motion word is 'close'.")] = 1.0,
-    axis_cm: Annotated[float, typer.Option(help="An axis gets a word (forward/backward, left/right, up/down) when its displacement passes this.")] = 1.0,
+    axis_cm: AxisCm = 1.0,
     demos: Annotated[Optional[int], typer.Option(help="Annotate a deterministic subset of N episodes. Default: all.")] = None,
-    seed: Annotated[int, typer.Option(help="Seed of the --demos subset.")] = 0,
+    seed: SubsetSeed = 0,
     workers: Annotated[int, typer.Option(help="Worker processes (the output is identical for any number).")] = default_workers(),
-    file_mb: Annotated[float, typer.Option(help="Start a new data file once one passes this size.")] = 100.0,
-    overwrite: Annotated[bool, typer.Option(help="Replace a dataset already in --out.")] = False,
-    quiet: Annotated[bool, typer.Option(help="No progress bar.")] = False,
+    file_mb: FileMb = 100.0,
+    overwrite: Overwrite = False,
+    quiet: Quiet = False,
 ) -> None:
     """Annotate teleop demos: 10 Hz steps, [dx, dphi, gripper] actions, gripper keyframes, subtasks and motion."""
     if ctx.invoked_subcommand is not None:

@@ -102,7 +102,7 @@ def open_dataset(root: str | Path) -> ViewDataset:
                         f"which annotate writes")
     files = data_files(root)
     if not files:
-        raise ViewError(f"{root} has no data files ({DATA_PATH.replace('{chunk_index:03d}', 'XXX').replace('{file_index:03d}', 'XXX')}); "
+        raise ViewError(f"{root} has no data files ({DATA_PATH.replace('{chunk_index:03d}', 'NNN').replace('{file_index:03d}', 'NNN')}); "
                         f"{expected}")
     schema = pq.read_schema(files[0])
     missing = [c for c in REQUIRED_COLUMNS if c not in schema.names]
