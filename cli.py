@@ -33,7 +33,12 @@ app = typer.Typer(
         "Examples:\n\n"
         "  annotate clevrskills                       # the bundled samples -> ./annotations/clevrskills\n\n"
         "  annotate clevrskills --input /data/clevrskills --demos 3000 --out runs/cs3000 --workers 8\n\n"
+        "  annotate clevrskills generate --composition hyt --demos 1000 --out demos/\n\n"
+        "  annotate libero --input /data/libero_10 --llm gemma-2-9b --out runs/long\n\n"
+        "  annotate teleop --input /data/xarm_teleop --keyframe-cm 3 --out runs/teleop\n\n"
         "  annotate validate runs/cs3000\n\n"
+        "  annotate view runs/cs3000 --episode 12\n\n"
+        "  annotate hyt preview runs/cs3000 -n 8\n\n"
         "Exit status: 0 all annotated / valid, 3 some episodes rejected, 2 usage error, 1 invalid dataset."
     ),
 )
