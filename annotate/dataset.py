@@ -73,7 +73,9 @@ def to_arrow(values: Any, field: pa.Field) -> pa.Array:
     """Convert one column of an AnnotatedEpisode to the field's Arrow type.
 
     Fixed-size lists take a (T, N) array, or a numpy masked array whose masked rows become null;
-    images take a list of JPEG bytes; strings take a sequence where None means null.
+    images take a list of JPEG bytes; strings take a sequence where None means null; lists and
+    structs (boxes, points) one Python value per row; Arrow arrays (a source's pass-through
+    columns) are taken as they are, cast to the field's type.
     """
     t = field.type
     if isinstance(values, (pa.Array, pa.ChunkedArray)):  # a source's pass-through column, as read
@@ -95,7 +97,7 @@ def to_arrow(values: Any, field: pa.Field) -> pa.Array:
     if pa.types.is_string(t):
         return pa.array(values, type=t, from_pandas=False)
     if pa.types.is_list(t) or pa.types.is_struct(t):  # boxes, points: one Python list per row
-        return values if isinstance(values, pa.Array) and values.type == t else pa.array(list(values), type=t)
+        return pa.array(list(values), type=t)
     return pa.array(np.asarray(values), type=t)
 
 
