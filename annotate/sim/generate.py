@@ -27,12 +27,14 @@ from pathlib import Path
 from typing import Any
 
 from annotate import __version__
+from annotate.sim.maniskill.tasks import GROUPS
+from annotate.subset import OBJECT_WEIGHTS
 
 MANIFEST = "generate.json"  # one per task folder
 STAGING = ".staging"  # inside a task folder; hidden from `annotate clevrskills` (dot folders are skipped)
 LOCK = ".generate.lock"
-GROUP_SHARES = {2: 0.25, 3: 0.5, 4: 0.25}  # HyT's per-group split of 2 / 3 / 4 objects
-TASK_GROUPS = ("place-next-to", "place-on-top", "stack-tower")
+# HyT's per-group split of 2 / 3 / 4 objects, the same weights `--demos` subsamples by
+GROUP_SHARES = {n: w / sum(OBJECT_WEIGHTS.values()) for n, w in OBJECT_WEIGHTS.items()}
 
 
 class GenerateUsageError(ValueError):
@@ -107,7 +109,7 @@ class CellState:
 def hyt_composition(demos_per_group: int) -> list[Cell]:
     """HyT's data: per task group 25% with 2 objects, 50% with 3, 25% with 4 (250/500/250 of 1000)."""
     cells = []
-    for group in TASK_GROUPS:
+    for group in GROUPS:
         n2 = round(demos_per_group * GROUP_SHARES[2])
         n4 = round(demos_per_group * GROUP_SHARES[4])
         for objects, n in ((2, n2), (3, demos_per_group - n2 - n4), (4, n4)):
