@@ -8,7 +8,8 @@ Layout of an output folder:
     meta/tasks.parquet                 task_index with the task string as the index (LeRobot)
     meta/episodes/chunk-000/file-000.parquet   per-episode rows (length, data file, stats, ...)
     meta/manifest.json                 the run: tool + schema version, options, counts, source
-                                       fingerprints, rejects with reasons; written last, so it
+                                       fingerprints, rejects with reasons, the SHA-256 and size
+                                       of every other data and meta file; written last, so it
                                        marks a complete dataset
     .staging/                          only while a run is in progress (see below)
 
@@ -42,6 +43,7 @@ from annotate.schema import IMAGE_TYPE, frame_schema, hf_feature, lerobot_featur
 from annotate.stats import RunningStats, episode_stats
 
 STAGING = ".staging"
+MANIFEST = "meta/manifest.json"
 BUILDING = ".building"
 CHUNKS_SIZE = 1000
 DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
@@ -52,6 +54,28 @@ STATS_FEATURES = ("observation.state", "action")
 # group's metadata in memory until the file closes, so this bounds the writer's memory when
 # episodes are small (labels only) and the size limit alone would put thousands in one file.
 MAX_EPISODES_PER_FILE = 500
+
+
+def sha256_file(path: Path) -> str:
+    """Streaming SHA-256 of a file (a data file is up to --file-mb; never read whole)."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def dataset_files(out: Path) -> list[Path]:
+    """Every file of a finished dataset but the manifest: what the manifest vouches for."""
+    found = [p for name in ("data", "meta") for p in (out / name).rglob("*") if p.is_file() or p.is_symlink()]
+    return sorted(p for p in found if p != out / MANIFEST)
+
+
+def file_digests(out: Path) -> dict[str, dict[str, Any]]:
+    """{relative path: {sha256, bytes}} of every data and meta file, so `annotate validate` can tell
+    a file changed after the run wrote it. The bytes are the same for any worker count, so are these."""
+    return {p.relative_to(out).as_posix(): {"sha256": sha256_file(p), "bytes": p.stat().st_size}
+            for p in dataset_files(out)}
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:
@@ -323,7 +347,7 @@ def assemble(
     os.replace(build / "meta", out / "meta")
     shutil.rmtree(build, ignore_errors=True)
     totals = {"episodes": len(episodes), "frames": offset, "tasks": len(tasks), "data_files": shards.file_counter + 1}
-    atomic_write_json(out / "meta" / "manifest.json", {**manifest, "totals": totals, "complete": True})
+    atomic_write_json(out / MANIFEST, {**manifest, "totals": totals, "files": file_digests(out), "complete": True})
     return totals
 
 

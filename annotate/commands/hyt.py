@@ -118,18 +118,21 @@ def preview(
     out = Console(highlight=False, soft_wrap=True)
     counts = {"act": 0, "think": 0, "follow": 0}
     shown = 0
-    for sample in plain:
-        view = describe(sample, plain.action_tokenizer)
-        if encoded is not None:
-            view["model"] = _token_view(encoded.sample(sample["index"]), proc)
-        counts[sample["modality"]] += 1
-        if as_json:
-            out.print(json.dumps(view), markup=False)
-        else:
-            _print_sample(out, shown, view)
-        shown += 1
-        if shown >= n:
-            break
+    try:
+        for sample in plain:
+            view = describe(sample, plain.action_tokenizer)
+            if encoded is not None:
+                view["model"] = _token_view(encoded.sample(sample["index"]), proc)
+            counts[sample["modality"]] += 1
+            if as_json:
+                out.print(json.dumps(view), markup=False)
+            else:
+                _print_sample(out, shown, view)
+            shown += 1
+            if shown >= n:
+                break
+    except DatasetError as exc:  # a damaged row group or image, found while streaming
+        fail(str(exc))
     if not as_json:
         expected = plain.sampler.expected_frequencies(plain.thought_fraction)
         out.print(

@@ -69,7 +69,7 @@ def view(
             _serve_web(plan, save, port or 9090, grpc_port)
         elif save is None:
             _spawn_native(plan)
-    except RerunUnavailable as exc:
+    except (RerunUnavailable, ViewError) as exc:  # ViewError: an episode found damaged while logging it
         fail(str(exc))
 
 
@@ -77,8 +77,14 @@ def _save(plan: "ViewPlan", path: Path) -> None:
     from annotate.viz.readback import read_rrd
     from annotate.viz.session import save_rrd
 
+    from annotate.viz.dataset import ViewError
+
     start = time.perf_counter()
-    logged = save_rrd(plan, path)
+    try:
+        logged = save_rrd(plan, path)
+    except ViewError:
+        path.unlink(missing_ok=True)  # no half-written recording left behind
+        raise
     elapsed = time.perf_counter() - start
     contents = read_rrd(path, keep=lambda entity: entity.endswith("/thought"))
     for ep in logged:

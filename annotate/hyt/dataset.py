@@ -27,9 +27,27 @@ from annotate.hyt.action_tokenizer import ActionTokenizer, ActionVocabulary, Tok
 from annotate.hyt.encode import SampleEncoder, check_processor
 from annotate.hyt.modality import ModalitySampler
 from annotate.hyt.samples import PlainSample, plain_sample
+from annotate.dataset_open import UnreadableDataset, load_meta_json
 from annotate.hyt.shards import DatasetError, EpisodeFrames, EpisodeLocation, ShardReader
 
 _SHUFFLE_SALT = 0x4879_5431  # separates the shuffle's random stream from other uses of the seed
+
+
+def _tokenizer_from_stats(root: Path) -> ActionTokenizer:
+    """The dataset's own action binning; an edited or damaged stats.json is a DatasetError naming it."""
+    stats_path = root / "meta" / "stats.json"
+    if stats_path.exists():
+        try:
+            stats = load_meta_json(stats_path)
+        except UnreadableDataset as exc:
+            raise DatasetError(f"{exc}; re-annotate the dataset with --overwrite to rewrite it") from None
+        if not isinstance(stats, dict) or not isinstance(stats.get("action"), dict):
+            raise DatasetError(f"{stats_path}: no 'action' statistics object; re-annotate the dataset with --overwrite")
+    try:
+        return ActionTokenizer.from_dataset(root)
+    except (TypeError, AttributeError) as exc:  # e.g. "q01": "x" or a nested object where numbers belong
+        raise DatasetError(f"{stats_path}: the action statistics are not lists of numbers ({exc}); "
+                           "re-annotate the dataset with --overwrite") from None
 
 
 class HyTDataset(IterableDataset):
@@ -94,7 +112,7 @@ class HyTDataset(IterableDataset):
                 f"follow samples cannot be made (weights {dict(self.sampler.weights)}). Annotate the dataset with "
                 "thoughts, or train act-only with weights={'act': 1.0}"
             )
-        self.action_tokenizer = action_tokenizer or ActionTokenizer.from_dataset(self.root)
+        self.action_tokenizer = action_tokenizer or _tokenizer_from_stats(self.root)
         if self.action_tokenizer.dims != self.reader.action_dim:
             raise DatasetError(
                 f"{self.root}: actions have {self.reader.action_dim} dimensions but the action tokenizer "
@@ -169,7 +187,16 @@ class HyTDataset(IterableDataset):
 
     def _finish(self, item: tuple[EpisodeFrames, int, int, np.ndarray]) -> Any:
         frames, row, code, bins = item
-        sample = plain_sample(frames, row, code, bins)
+        try:
+            sample = plain_sample(frames, row, code, bins)
+        except OSError as exc:  # PIL: a JPEG that does not decode (UnidentifiedImageError is an OSError)
+            episode = int(frames.episode_index[row])
+            loc = next(e for e in self.reader.episodes if e.episode_index == episode)
+            raise DatasetError(
+                f"{loc.file} row group {loc.row_group} (episode {episode}) frame {int(frames.frame_index[row])}: "
+                f"the image does not decode ({exc}). Run `annotate validate {self.root}` for every problem, "
+                "and re-annotate with --overwrite"
+            ) from None
         return sample if self.encoder is None else self.encoder.encode(sample)
 
     # ------------------------------------------------------------------ random access

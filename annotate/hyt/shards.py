@@ -9,7 +9,6 @@ the columns, their types, and that the dataset has thoughts at all.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -18,7 +17,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from annotate.dataset import data_files
+from annotate.dataset_open import UnreadableDataset, open_for_reading
 from annotate.schema import IMAGE_TYPE
 
 IMAGE_COLUMN = "observation.images.base"
@@ -66,14 +65,12 @@ class ShardReader:
 
     def __init__(self, root: str | Path, images: bool = True) -> None:
         self.root = Path(root)
-        info_path = self.root / "meta" / "info.json"
-        if not info_path.exists():
-            raise DatasetError(
-                f"{info_path} is missing: {self.root} is not a dataset written by annotate. Make one with "
-                f"e.g. `annotate clevrskills --out {self.root}`"
-            )
-        self.info: dict[str, Any] = json.loads(info_path.read_text())
-        self.files = data_files(self.root)
+        try:
+            layout = open_for_reading(self.root, reader="HyT training")
+        except UnreadableDataset as exc:
+            raise DatasetError(str(exc)) from None
+        self.info: dict[str, Any] = layout.info
+        self.files = layout.files
         if not self.files:
             raise DatasetError(f"{self.root / 'data'} holds no chunk-*/file-*.parquet shards; the dataset is empty or incomplete")
         self.schema = pq.read_schema(self.files[0])
@@ -156,8 +153,16 @@ class ShardReader:
 
     def read(self, loc: EpisodeLocation) -> EpisodeFrames:
         """Read one episode's row group. JPEG bytes stay encoded: decoding is the consumer's, lazily."""
-        t = pq.ParquetFile(loc.file).read_row_group(loc.row_group, columns=self.columns())
+        try:
+            t = pq.ParquetFile(loc.file).read_row_group(loc.row_group, columns=self.columns())
+        except Exception as exc:  # a damaged page: pyarrow raises OSError, ArrowInvalid, ... by codec
+            raise DatasetError(
+                f"{loc.file} row group {loc.row_group} (episode {loc.episode_index}): unreadable ({exc}); the file "
+                f"is damaged. Run `annotate validate {self.root}` for every problem, and re-annotate with --overwrite"
+            ) from None
         n = t.num_rows
+        if n != loc.num_frames:
+            raise DatasetError(f"{loc.file} row group {loc.row_group}: {n} rows, its footer says {loc.num_frames}; the file is damaged")
         action = t.column("action").combine_chunks()
         values = action.flatten().to_numpy(zero_copy_only=False).astype(np.float32, copy=False).reshape(n, -1)
         if action.null_count:

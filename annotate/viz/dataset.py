@@ -9,7 +9,6 @@ row group, still work: the candidate row groups are read and filtered.
 
 from __future__ import annotations
 
-import json
 from itertools import groupby
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,6 +19,7 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from annotate.dataset import DATA_PATH, data_files
+from annotate.dataset_open import UnreadableDataset, open_for_reading, unfinished_run
 
 # The columns without which there is nothing to inspect.
 REQUIRED_COLUMNS = ("frame_index", "observation.state", "thought", "subtask", "task_prompt")
@@ -74,7 +74,12 @@ class ViewDataset:
         if meta is None:
             raise ViewError(f"episode {index} is not in {self.root}; it has {describe_indices(sorted(self.episodes))}")
         files = [meta.data_file] if meta.data_file is not None and meta.data_file.exists() else data_files(self.root)
-        parts = [_read_episode_rows(path, index) for path in files]
+        try:
+            parts = [_read_episode_rows(path, index) for path in files]
+        except Exception as exc:  # a damaged page: pyarrow raises OSError, ArrowInvalid, ... by codec
+            raise ViewError(f"{meta.data_file or self.root / 'data'}: episode {index} is unreadable ({exc}); the file is "
+                            f"damaged. Run `annotate validate {self.root}` for every problem, and re-annotate "
+                            f"with --overwrite") from None
         table = pa.concat_tables([p for p in parts if p is not None and len(p)] or [self.schema.empty_table()])
         if len(table) == 0:
             raise ViewError(f"episode {index} is listed in meta/episodes but has no rows in {self.root / 'data'}; "
@@ -90,17 +95,13 @@ def open_dataset(root: str | Path) -> ViewDataset:
     if not root.is_dir():
         raise ViewError(f"{root} is not a folder; {expected}")
     info_path = root / "meta" / "info.json"
-    if not info_path.is_file():
+    if not info_path.is_file() and unfinished_run(root) is None:
         raise ViewError(f"{root} is not a dataset: no meta/info.json; {expected}")
     try:
-        info = json.loads(info_path.read_text())
-    except json.JSONDecodeError as exc:
-        raise ViewError(f"{info_path} is not valid JSON ({exc}); {expected}") from None
-    version = info.get("codebase_version")
-    if version != "v3.0":
-        raise ViewError(f"{root} is a LeRobot {version or 'unknown-version'} dataset; the viewer reads v3.0, "
-                        f"which annotate writes")
-    files = data_files(root)
+        layout = open_for_reading(root, reader="the viewer")
+    except UnreadableDataset as exc:
+        raise ViewError(str(exc)) from None
+    info, files = layout.info, layout.files
     if not files:
         raise ViewError(f"{root} has no data files ({DATA_PATH.replace('{chunk_index:03d}', 'NNN').replace('{file_index:03d}', 'NNN')}); "
                         f"{expected}")
