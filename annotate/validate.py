@@ -4,8 +4,10 @@ It re-derives what the writer promised and compares: the meta files against thei
 every data file's Arrow schema against schemas/frame.json resolved for the dataset, one row group
 per episode with contiguous indices, meta/episodes pointing at the right rows, totals agreeing
 between info, manifest and data, the annotation invariants (subtask indices non-decreasing from
-0, a direction exactly on moving steps, known direction words), and every stored frame being a
-JPEG of the declared size. Problems are collected, never raised, so one run lists them all.
+0, a direction exactly on moving steps, known direction words), and, in annotate.validate_content,
+the content: every file's SHA-256 against the manifest, every stored frame decoding as a JPEG of
+the declared size, and the statistics recomputed from the data. Problems are collected, never
+raised, so one run lists them all; damaged files and ill-typed JSON are findings, not tracebacks.
 """
 
 from __future__ import annotations
@@ -21,10 +23,11 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from annotate.dataset import STAGING, data_files
+from annotate.dataset_open import UnreadableDataset, info_problems, load_meta_json
 from annotate.motion import PHRASES
 from annotate.resources import resource_dir
 from annotate.schema import IMAGE_TYPE, frame_schema, json_schema
-from annotate.video import jpeg_size
+from annotate.validate_content import check_file_digests, check_images, check_stats
 
 MAX_PER_KIND = 10
 _REQUIRED = frozenset(f.name for f in frame_schema().fields if not f.nullable)
@@ -51,13 +54,20 @@ class _Problems:
 
 
 def _load_json(path: Path, problems: _Problems) -> dict[str, Any] | None:
+    """A meta JSON object, or None with a finding (missing, not JSON, too deep, too big, not an object)."""
+    if not path.exists() and not path.is_symlink():
+        hint = "; the run did not finish: run the annotate command again to finish it" if path.name == "manifest.json" else ""
+        problems.add("missing", f"{path}: missing{hint}")
+        return None
     try:
-        return json.loads(path.read_text())
-    except FileNotFoundError:
-        problems.add("missing", f"{path}: missing")
-    except json.JSONDecodeError as exc:
-        problems.add("json", f"{path}: invalid JSON ({exc})")
-    return None
+        obj = load_meta_json(path)
+    except UnreadableDataset as exc:
+        problems.add("json", str(exc))
+        return None
+    if not isinstance(obj, dict):
+        problems.add("json", f"{path}: the top level is {type(obj).__name__}, expected an object")
+        return None
+    return obj
 
 
 def _check_json_schema(path: Path, obj: dict[str, Any], name: str, problems: _Problems) -> None:
@@ -95,10 +105,17 @@ def validate_dataset(root: str | Path) -> list[str]:
         _check_json_schema(root / "meta" / "info.json", info, "info", problems)
     if info is None or "features" not in info or "hyt_annotate" not in info:
         return problems.result()
+    typed = info_problems(info)
+    for p in typed:
+        problems.add("info", f"{root / 'meta/info.json'}: {p}")
+    if typed:  # the checks below compute with these fields
+        return problems.result()
+    if manifest is not None:
+        check_file_digests(root, manifest, problems)
 
     try:
         schema, extra_features = expected_schema(info)
-    except (KeyError, ValueError, IndexError) as exc:
+    except (KeyError, ValueError, IndexError, TypeError) as exc:
         problems.add("schema", f"{root / 'meta/info.json'}: cannot resolve the frame schema ({exc})")
         return problems.result()
     fps = float(info["fps"])
@@ -114,7 +131,7 @@ def validate_dataset(root: str | Path) -> list[str]:
     next_index = 0
     episode_seen = 0
     for file_counter, path in enumerate(files):
-        chunk, file_index = int(path.parent.name.split("-")[1]), int(path.stem.split("-")[1])
+        chunk, file_index = _file_number(path.parent.name), _file_number(path.stem)
         if (chunk, file_index) != divmod(file_counter, info.get("chunks_size", 1000)):
             problems.add("layout", f"{path}: out of sequence (expected file number {file_counter})")
         try:
@@ -133,10 +150,20 @@ def validate_dataset(root: str | Path) -> list[str]:
             if n not in want.names:
                 problems.add("schema", f"{path}: column {n} is not in the schema or info.json features")
         for rg in range(pf.num_row_groups):
-            table = pf.read_row_group(rg)
             where = f"{path} row group {rg}"
-            next_index = _check_episode(table, where, episode_seen, next_index, fps, tasks, episodes_meta,
-                                        (chunk, file_index), image_shape, problems)
+            try:
+                table = pf.read_row_group(rg)
+            except Exception as exc:  # a damaged page: pyarrow raises OSError, ArrowInvalid, ... by codec
+                problems.add("parquet", f"{where}: unreadable, the file is damaged ({exc}); re-annotate with --overwrite")
+                next_index += pf.metadata.row_group(rg).num_rows
+                episode_seen += 1
+                continue
+            try:
+                next_index = _check_episode(table, where, episode_seen, next_index, fps, tasks, episodes_meta,
+                                            (chunk, file_index), image_shape, problems)
+            except (TypeError, ValueError, pa.ArrowException) as exc:  # columns of the wrong type: see the schema findings
+                problems.add("values", f"{where}: values of an unexpected type, not checked further ({exc})")
+                next_index += len(table)
             episode_seen += 1
 
     total_frames, total_episodes = next_index, episode_seen
@@ -151,19 +178,27 @@ def validate_dataset(root: str | Path) -> list[str]:
     if episodes_meta is not None and len(episodes_meta) != total_episodes:
         problems.add("totals", f"meta/episodes: {len(episodes_meta)} rows, the data has {total_episodes} episodes")
     if manifest is not None:
-        counts, totals = manifest.get("counts", {}), manifest.get("totals", {})
+        counts, totals = (v if isinstance(v, dict) else {} for v in (manifest.get("counts"), manifest.get("totals")))
         if counts.get("annotated") != total_episodes or totals.get("episodes") != total_episodes:
             problems.add("totals", f"meta/manifest.json: annotated {counts.get('annotated')} / totals {totals.get('episodes')} episodes, the data has {total_episodes}")
         if counts.get("frames") != total_frames:
             problems.add("totals", f"meta/manifest.json: {counts.get('frames')} frames, the data has {total_frames}")
-        if counts.get("rejected") != len(manifest.get("rejects", [])):
+        rejects = manifest.get("rejects")
+        if counts.get("rejected") != (len(rejects) if isinstance(rejects, list) else None):
             problems.add("totals", "meta/manifest.json: counts.rejected differs from the number of rejects listed")
     if stats is not None:
         _check_json_schema(root / "meta" / "stats.json", stats, "stats", problems)
         for name in ("observation.state", "action"):
             if name not in stats and total_episodes:
                 problems.add("stats", f"meta/stats.json: no statistics for {name}")
+        check_stats(files, stats, episodes_meta, problems)
     return problems.result()
+
+
+def _file_number(name: str) -> int:
+    """NNN of chunk-NNN / file-NNN; -1 for a name annotate would not write (then out of sequence)."""
+    digits = name.partition("-")[2]
+    return int(digits) if digits.isdigit() and digits.isascii() else -1
 
 
 def _read_tasks(root: Path, problems: _Problems) -> list[str] | None:
@@ -271,16 +306,5 @@ def _check_episode(table: pa.Table, where: str, expected_episode: int, next_inde
         if any(t is not None and s not in t for t, s in zip(th, st)):
             problems.add("labels", f"{where}: a thought does not contain its subtask")
 
-    for name, shape in image_shape.items():
-        if name not in cols:
-            continue
-        data = table.column(name).combine_chunks().field("bytes").to_pylist()
-        for i, b in enumerate(data):
-            size = jpeg_size(b) if b else None
-            if size is None:
-                problems.add("images", f"{where}: {name} frame {i} is not a JPEG")
-                break
-            if (size[1], size[0]) != tuple(shape[:2]):
-                problems.add("images", f"{where}: {name} frame {i} is {size[0]}x{size[1]}, info.json says {shape[1]}x{shape[0]}")
-                break
+    check_images(table, where, image_shape, problems)
     return next_index + n
