@@ -6,8 +6,9 @@ when a file is missing, and a reader that indexes info.json blindly dies with a 
 `fps: "fast"`. This module decides, from metadata alone (JSON files and Parquet footers, no row
 data), whether the folder is a complete dataset: no run in progress, the manifest present for
 datasets annotate wrote, info.json typed, and every data file that meta/episodes points at present,
-a regular file inside the folder, readable as Parquet, with the row count meta/episodes says. What
-it cannot see (edited bytes inside a file) is `annotate validate`'s job, which hashes everything.
+a regular file inside the folder, readable as Parquet, with the row count meta/episodes says; and
+the meta files the SHA-256 the manifest recorded (they are small). Edited bytes inside a data file
+are `annotate validate`'s to find, which hashes and decodes everything.
 Errors name the file and say what to do.
 """
 
@@ -21,7 +22,7 @@ from typing import Any
 
 import pyarrow.parquet as pq
 
-from annotate.dataset import BUILDING, DATA_PATH, STAGING, data_files
+from annotate.dataset import BUILDING, DATA_PATH, MANIFEST, STAGING, data_files, dataset_files, sha256_file
 
 # meta/*.json of a real dataset are kilobytes (the manifest grows with the episode count: about
 # 200 bytes per episode); anything near this is not ours, and json.loads would hold it all.
@@ -135,6 +136,8 @@ def open_for_reading(root: str | Path, reader: str = "annotate") -> DatasetLayou
     if problems:
         raise UnreadableDataset(f"{info_path}: " + "; ".join(problems) + "; " + _FIX.format(root=root))
     manifest = _manifest(root) if "hyt_annotate" in info else None
+    if manifest is not None:
+        _check_meta_digests(root, manifest)
     episodes = _episode_rows(root)
     files = _check_data_files(root, info, episodes, strict=manifest is not None)
     _check_totals(root, info, manifest, episodes, files)
@@ -151,6 +154,31 @@ def _manifest(root: Path) -> dict[str, Any]:
         raise UnreadableDataset(f"{path}: not the manifest of a complete run (no complete: true and totals); "
                                 f"run the annotate command again to finish it")
     return manifest
+
+
+def _check_meta_digests(root: Path, manifest: dict[str, Any]) -> None:
+    """The meta files (kilobytes: cheap to hash on every open) are the ones the run wrote.
+
+    An edited stats.json silently changes every action bin, an edited meta/episodes where each
+    episode lives; data files are left to `annotate validate`, since hashing gigabytes per open is
+    too slow and their structure is checked below."""
+    recorded = manifest.get("files")
+    if not isinstance(recorded, dict):
+        raise UnreadableDataset(f"{root / MANIFEST}: no 'files' digests (written by an older hyt-annotate, or removed); "
+                                f"re-annotate with --overwrite to record them")
+    for path in dataset_files(root):
+        rel = path.relative_to(root).as_posix()
+        if not rel.startswith("meta/"):
+            continue
+        entry = recorded.get(rel)
+        if not isinstance(entry, dict) or entry.get("bytes") != path.stat().st_size or entry.get("sha256") != sha256_file(path):
+            raise UnreadableDataset(f"{path}: changed after annotate wrote it (its size or SHA-256 differs from "
+                                    f"{MANIFEST}, or it is not listed there). If you edited it on purpose, re-annotate "
+                                    f"with --overwrite; `annotate validate {root}` lists every problem")
+    for rel in recorded:
+        if isinstance(rel, str) and rel.startswith("meta/") and not (root / rel).is_file():
+            raise UnreadableDataset(f"{root / rel}: missing, but the run wrote it ({MANIFEST} lists it); "
+                                    f"re-annotate with --overwrite")
 
 
 def _episode_rows(root: Path) -> list[dict[str, Any]]:

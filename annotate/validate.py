@@ -30,6 +30,8 @@ from annotate.schema import IMAGE_TYPE, frame_schema, json_schema
 from annotate.validate_content import check_file_digests, check_images, check_stats
 
 MAX_PER_KIND = 10
+# Problems after which recomputing statistics per episode compares the wrong rows.
+_STRUCTURE = ("missing", "parquet", "layout", "totals", "episodes", "index")
 _REQUIRED = frozenset(f.name for f in frame_schema().fields if not f.nullable)
 
 
@@ -191,7 +193,8 @@ def validate_dataset(root: str | Path) -> list[str]:
         for name in ("observation.state", "action"):
             if name not in stats and total_episodes:
                 problems.add("stats", f"meta/stats.json: no statistics for {name}")
-        check_stats(files, stats, episodes_meta, problems)
+        if not any(problems.counts.get(kind) for kind in _STRUCTURE):  # else the recomputed stats only echo those
+            check_stats(files, stats, episodes_meta, problems)
     return problems.result()
 
 

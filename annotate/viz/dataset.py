@@ -9,6 +9,7 @@ row group, still work: the candidate row groups are read and filtered.
 
 from __future__ import annotations
 
+import io
 from itertools import groupby
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,12 +18,16 @@ from typing import Any
 import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
+from PIL import Image
 
 from annotate.dataset import DATA_PATH, data_files
+from annotate.schema import IMAGE_TYPE
+from annotate.video import jpeg_size
 from annotate.dataset_open import UnreadableDataset, open_for_reading, unfinished_run
 
 # The columns without which there is nothing to inspect.
 REQUIRED_COLUMNS = ("frame_index", "observation.state", "thought", "subtask", "task_prompt")
+MAX_IMAGE_PIXELS = 4096 * 4096  # far above any robot camera frame; a larger header is an attack
 _EPISODE_META_COLUMNS = ("episode_index", "length", "tasks", "data/chunk_index", "data/file_index")
 
 
@@ -84,7 +89,9 @@ class ViewDataset:
         if len(table) == 0:
             raise ViewError(f"episode {index} is listed in meta/episodes but has no rows in {self.root / 'data'}; "
                             f"the dataset looks damaged, run `annotate validate {self.root}`")
-        return table.sort_by("frame_index")
+        table = table.sort_by("frame_index")
+        _check_images_decode(table, meta.data_file or self.root / "data", index, self.root)
+        return table
 
 
 def open_dataset(root: str | Path) -> ViewDataset:
@@ -114,6 +121,34 @@ def open_dataset(root: str | Path) -> ViewDataset:
     if not episodes:
         raise ViewError(f"{root} has no episodes (meta/episodes is empty); see meta/manifest.json for rejects")
     return ViewDataset(root=root, info=info, schema=schema, episodes=episodes)
+
+
+def _check_images_decode(table: pa.Table, where: Path, index: int, root: Path) -> None:
+    """Every stored frame decodes: Rerun shows an undecodable JPEG as a silent gap, so say so instead.
+
+    The header's size is checked against info.json's bound first (a header claiming 60000x60000
+    pixels is refused before any allocation)."""
+    for col in table.schema:
+        if col.type != IMAGE_TYPE:
+            continue
+        for frame, data in enumerate(table.column(col.name).combine_chunks().field("bytes").to_pylist()):
+            if data is None:
+                continue
+            size = jpeg_size(data)
+            problem = None
+            if size is None:
+                problem = "is not a JPEG"
+            elif size[0] * size[1] > MAX_IMAGE_PIXELS:
+                problem = f"claims {size[0]}x{size[1]} pixels"
+            else:
+                try:
+                    with Image.open(io.BytesIO(data)) as img:
+                        img.load()
+                except Exception as exc:  # PIL raises OSError, SyntaxError, ValueError ... on damaged data
+                    problem = f"does not decode ({exc})"
+            if problem:
+                raise ViewError(f"{where}: episode {index} frame {frame}: {col.name} {problem}; the file is damaged. "
+                                f"Run `annotate validate {root}` for every problem, and re-annotate with --overwrite")
 
 
 def _read_episode_meta(root: Path) -> dict[int, EpisodeMeta]:
