@@ -194,7 +194,7 @@ def validate_dataset(root: str | Path) -> list[str]:
             if name not in stats and total_episodes:
                 problems.add("stats", f"meta/stats.json: no statistics for {name}")
         if not any(problems.counts.get(kind) for kind in _STRUCTURE):  # else the recomputed stats only echo those
-            check_stats(files, stats, episodes_meta, problems)
+            check_stats(root, files, stats, episodes_meta, problems)
     return problems.result()
 
 

@@ -106,7 +106,7 @@ def _image_problem(data: bytes | None, shape: list[int]) -> str | None:
 # --------------------------------------------------------------------------- statistics
 
 
-def check_stats(files: list[Path], stats: dict[str, Any], episodes_meta: list[dict[str, Any]] | None,
+def check_stats(root: Path, files: list[Path], stats: dict[str, Any], episodes_meta: list[dict[str, Any]] | None,
                 problems: Problems) -> None:
     """Recompute meta/stats.json and the per-episode stats/... columns from the data, with the
     writer's own code (annotate.stats), and report every value that differs.
@@ -131,11 +131,11 @@ def check_stats(files: list[Path], stats: dict[str, Any], episodes_meta: list[di
             v = _values(table, name)
             rs.add(v)
             if name in vector and episodes_meta is not None and episode < len(episodes_meta):
-                _compare_episode(episodes_meta[episode], episode, name, episode_stats(v), problems)
+                _compare_episode(root, episodes_meta[episode], episode, name, episode_stats(v), problems)
     if skipped:  # the totals cannot be recomputed; the unreadable data is reported by the Parquet check
         return
     for name, rs in running.items():
-        _compare(f"meta/stats.json: {name}", stats[name], rs.to_json(), rs, problems)
+        _compare(f"{root / 'meta' / 'stats.json'}: {name}", stats[name], rs.to_json(), rs, problems)
 
 
 def _row_groups(files: list[Path], columns: list[str], skipped: list[int] | None = None):
@@ -195,7 +195,7 @@ def _compare(where: str, stored: Any, recomputed: dict[str, list[float]], rs: Ru
                                   "data changed after writing; re-annotate with --overwrite")
 
 
-def _compare_episode(row: dict[str, Any], episode: int, name: str, recomputed: dict[str, list[float]], problems: Problems) -> None:
+def _compare_episode(root: Path, row: dict[str, Any], episode: int, name: str, recomputed: dict[str, list[float]], problems: Problems) -> None:
     for key, want in recomputed.items():
         got = row.get(f"stats/{name}/{key}")
         if got is None:
@@ -206,7 +206,7 @@ def _compare_episode(row: dict[str, Any], episode: int, name: str, recomputed: d
         except (TypeError, ValueError):
             same = False
         if not same:
-            problems.add("stats", f"meta/episodes row {episode}: stats/{name}/{key} is {_short(got)}, episode "
+            problems.add("stats", f"{root / 'meta' / 'episodes'} row {episode}: stats/{name}/{key} is {_short(got)}, episode "
                                   f"{episode}'s data gives {_short(want)}; re-annotate with --overwrite")
 
 

@@ -15,7 +15,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from typer.testing import CliRunner
 
-from annotate.dataset import data_files
+from annotate.dataset import data_files, file_digests
 from annotate.resources import resource_dir
 
 
@@ -77,6 +77,30 @@ def flip_jpeg_bytes(root: Path) -> Path:
         return t.set_column(t.schema.get_field_index(col), t.schema.field(col), pa.array(rows, t.schema.field(col).type))
 
     _rewrite_row_group(path, 0, flip)
+    return path
+
+
+def truncate_jpeg(root: Path) -> Path:
+    """One stored JPEG cut to half its bytes: it no longer decodes."""
+    path = data_files(root)[0]
+
+    def cut(t: pa.Table) -> pa.Table:
+        col = "observation.images.base"
+        rows = t.column(col).to_pylist()
+        rows[1] = {"bytes": rows[1]["bytes"][: len(rows[1]["bytes"]) // 2], "path": None}
+        return t.set_column(t.schema.get_field_index(col), t.schema.field(col), pa.array(rows, t.schema.field(col).type))
+
+    _rewrite_row_group(path, 0, cut)
+    return path
+
+
+def rehash_manifest(root: Path) -> Path:
+    """The manifest's digests recomputed for the files as they are now: a forgery that hides an edit
+    from the digest check, so only the structural checks can catch what the edit broke."""
+    path = root / "meta" / "manifest.json"
+    manifest = json.loads(path.read_text())
+    manifest["files"] = file_digests(root)
+    path.write_text(json.dumps(manifest))
     return path
 
 

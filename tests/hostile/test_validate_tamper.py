@@ -10,10 +10,11 @@ from pathlib import Path
 
 import pytest
 
-from annotate.dataset import dataset_files
+from annotate.dataset import data_files, dataset_files
 from helpers_dataset import (
     add_stray_data_file, build, change_action, cli, copy_dataset, deep_json, delete_data_file, damage_zstd_page,
-    edit_stats, episodes_past_the_data, flat, flip_jpeg_bytes, remove_manifest, set_info, truncate_parquet,
+    edit_stats, episodes_past_the_data, flat, flip_jpeg_bytes, rehash_manifest, remove_manifest, set_info, truncate_jpeg,
+    truncate_parquet,
 )
 
 KINDS = ("cs-jpeg", "cs-none", "teleop")
@@ -61,6 +62,10 @@ FAULTS = [
     ("flipped JPEG bytes", "cs-jpeg", flip_jpeg_bytes, "changed after annotate wrote it"),
     ("changed action value (labels only)", "cs-none", change_action, "meta/stats.json: action: mean"),
     ("changed action value (teleop)", "teleop", change_action, "changed after annotate wrote it"),
+    ("changed action value, manifest re-hashed to hide it", "cs-none",
+     lambda d: change_action(d) and rehash_manifest(d) and d / "meta/stats.json", "action: mean is"),
+    ("truncated JPEG, manifest re-hashed", "cs-jpeg", lambda d: truncate_jpeg(d) and rehash_manifest(d) and data_files(d)[0],
+     "frame 1 does not decode"),
     ("edited stats.json", "cs-none", edit_stats, "q99 is"),
     ("damaged zstd page", "cs-jpeg", damage_zstd_page, "unreadable, the file is damaged"),
     ("truncated Parquet", "cs-none", truncate_parquet, "unreadable Parquet"),
@@ -90,7 +95,7 @@ def test_episodes_meta_pointing_past_the_data(built, tmp_path):
     code, output = _validate(root)
     assert code == 1
     assert flat(str(damaged)) in output and "changedafterannotatewroteit" in output  # the digest
-    assert "meta/episodesrow5:length" in output  # and what is wrong in it
+    assert "meta/episodesrow5:length=" in output  # and what is wrong in it
 
 
 def test_a_legitimate_edit_is_told_to_re_annotate_and_that_fixes_it(built, tmp_path):
