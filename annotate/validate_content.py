@@ -146,13 +146,14 @@ def _row_groups(files: list[Path], columns: list[str], skipped: list[int] | None
         try:
             pf = pq.ParquetFile(path)
             groups = pf.num_row_groups
+            present = [c for c in columns if c in pf.schema_arrow.names]
         except Exception:
             if skipped is not None:
                 skipped.append(episode)
             continue
         for rg in range(groups):
             try:
-                table = pf.read_row_group(rg, columns=[c for c in columns if c in pf.schema_arrow.names])
+                table = pf.read_row_group(rg, columns=present)
             except Exception:
                 table = None
                 if skipped is not None:
