@@ -119,6 +119,8 @@ def check_stats(root: Path, files: list[Path], stats: dict[str, Any], episodes_m
     for _, table in _row_groups(files, columns):
         for name in vector:
             v = _values(table, name)
+            if not len(v):
+                continue  # the column is missing: the schema check says so
             lo, hi = v.min(axis=0), v.max(axis=0)
             if name in ranges:
                 lo, hi = np.minimum(ranges[name][0], lo), np.maximum(ranges[name][1], hi)
@@ -129,6 +131,8 @@ def check_stats(root: Path, files: list[Path], stats: dict[str, Any], episodes_m
     for episode, table in _row_groups(files, columns, skipped):
         for name, rs in running.items():
             v = _values(table, name)
+            if not len(v) or v.shape[1] != rs.dims:
+                continue  # a missing column or one of another width: the schema check says so
             rs.add(v)
             if name in vector and episodes_meta is not None and episode < len(episodes_meta):
                 _compare_episode(root, episodes_meta[episode], episode, name, episode_stats(v), problems)

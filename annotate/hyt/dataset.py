@@ -45,7 +45,14 @@ def _tokenizer_from_stats(root: Path) -> ActionTokenizer:
             raise DatasetError(f"{stats_path}: no 'action' statistics object; re-annotate the dataset with --overwrite")
     try:
         return ActionTokenizer.from_dataset(root)
-    except (TypeError, AttributeError) as exc:  # e.g. "q01": "x" or a nested object where numbers belong
+    except FileNotFoundError:
+        raise
+    except ValueError as exc:
+        if str(stats_path) in str(exc):  # the tokenizer's own message names the file and the fix
+            raise
+        raise DatasetError(f"{stats_path}: the action statistics are not lists of numbers ({exc}); "
+                           "re-annotate the dataset with --overwrite") from None
+    except (TypeError, AttributeError) as exc:  # e.g. a nested object where numbers belong
         raise DatasetError(f"{stats_path}: the action statistics are not lists of numbers ({exc}); "
                            "re-annotate the dataset with --overwrite") from None
 

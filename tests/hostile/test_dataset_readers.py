@@ -101,3 +101,16 @@ def test_a_missing_episode_file_is_not_silently_skipped(built, tmp_path):
     gone = delete_data_file(root, which=3)
     code, output = cli("hyt", "preview", root, "-n", "1000")
     assert code == 2 and flat(str(gone)) in flat(output)
+
+
+def test_stats_of_the_wrong_type_behind_a_forged_manifest_name_stats_json(built, tmp_path):
+    """Past the digest check (manifest re-hashed), the trainer's action binning still refuses them."""
+    root = copy_dataset(built["teleop"], tmp_path / "ds")
+    stats = root / "meta" / "stats.json"
+    stats.write_text('{"action": {"q01": "x", "q99": "y", "min": [0], "max": [1]}}')
+    rehash_manifest(root)
+    code, output = cli("hyt", "preview", root, "-n", "2")
+    assert code == 2 and "Traceback" not in output, output
+    assert flat(str(stats)) in flat(output) and "notlistsofnumbers" in flat(output)
+    with pytest.raises(DatasetError, match="not lists of numbers"):
+        HyTDataset(root, weights={"act": 1.0})

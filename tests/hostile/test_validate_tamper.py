@@ -108,3 +108,17 @@ def test_a_legitimate_edit_is_told_to_re_annotate_and_that_fixes_it(built, tmp_p
     assert code == 0, output
     assert _validate(root)[0] == 0
     assert json.loads((root / "meta/manifest.json").read_text())["files"] == manifest["files"]
+
+
+def test_episodes_meta_of_the_wrong_type_behind_a_forged_manifest(built, tmp_path):
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    root = copy_dataset(built["cs-none"], tmp_path / "ds")
+    path = root / "meta/episodes/chunk-000/file-000.parquet"
+    table = pq.read_table(path)
+    table = table.set_column(table.schema.get_field_index("length"), "length", pa.array(["x"] * len(table)))
+    pq.write_table(table, path)
+    rehash_manifest(root)
+    code, output = _validate(root)
+    assert code == 1 and "meta/episodesrow0:length=x" in output, output
