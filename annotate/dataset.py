@@ -67,7 +67,7 @@ def sha256_file(path: Path) -> str:
 
 def dataset_files(out: Path) -> list[Path]:
     """Every file of a finished dataset but the manifest: what the manifest vouches for."""
-    found = [p for name in ("data", "meta") for p in (out / name).rglob("*") if p.is_file() or p.is_symlink()]
+    found = [p for name in ("data", "meta") for p in (out / name).rglob("*") if p.is_symlink() or not p.is_dir()]
     return sorted(p for p in found if p != out / MANIFEST)
 
 

@@ -171,6 +171,8 @@ def _check_meta_digests(root: Path, manifest: dict[str, Any]) -> None:
         if not rel.startswith("meta/"):
             continue
         entry = recorded.get(rel)
+        if path.is_symlink() or not path.is_file():  # a FIFO would block the hash forever
+            raise UnreadableDataset(f"{path}: not a regular file; re-annotate with --overwrite")
         if not isinstance(entry, dict) or entry.get("bytes") != path.stat().st_size or entry.get("sha256") != sha256_file(path):
             raise UnreadableDataset(f"{path}: changed after annotate wrote it (its size or SHA-256 differs from "
                                     f"{MANIFEST}, or it is not listed there). If you edited it on purpose, re-annotate "
@@ -188,6 +190,8 @@ def _episode_rows(root: Path) -> list[dict[str, Any]]:
                                 f"finish or the folder is damaged; run the annotate command again to finish it")
     rows: list[dict[str, Any]] = []
     for path in paths:
+        if path.is_symlink() or not path.is_file():  # a FIFO would block the reader forever
+            raise UnreadableDataset(f"{path}: not a regular file; {_FIX.format(root=root)}")
         try:
             pf = pq.ParquetFile(path)
             cols = [c for c in _EPISODE_COLUMNS if c in pf.schema_arrow.names]

@@ -136,6 +136,9 @@ def validate_dataset(root: str | Path) -> list[str]:
         chunk, file_index = _file_number(path.parent.name), _file_number(path.stem)
         if (chunk, file_index) != divmod(file_counter, info.get("chunks_size", 1000)):
             problems.add("layout", f"{path}: out of sequence (expected file number {file_counter})")
+        if path.is_symlink() or not path.is_file():  # a FIFO would block the reader forever
+            problems.add("parquet", f"{path}: not a regular file; remove it, or re-annotate with --overwrite")
+            continue
         try:
             pf = pq.ParquetFile(path)
         except Exception as exc:
@@ -206,6 +209,9 @@ def _file_number(name: str) -> int:
 
 def _read_tasks(root: Path, problems: _Problems) -> list[str] | None:
     path = root / "meta" / "tasks.parquet"
+    if path.exists() and (path.is_symlink() or not path.is_file()):
+        problems.add("parquet", f"{path}: not a regular file")
+        return None
     try:
         df = pq.read_table(path).to_pandas()
     except FileNotFoundError:
@@ -231,6 +237,9 @@ def _read_episodes_meta(root: Path, problems: _Problems) -> list[dict[str, Any]]
         return None
     rows: list[dict[str, Any]] = []
     for p in paths:
+        if p.is_symlink() or not p.is_file():
+            problems.add("parquet", f"{p}: not a regular file")
+            continue
         try:
             rows.extend(pq.read_table(p).to_pylist())
         except Exception as exc:

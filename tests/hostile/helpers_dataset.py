@@ -199,3 +199,13 @@ def add_stray_data_file(root: Path) -> Path:
     dst = src.parent / "file-099.parquet"
     shutil.copyfile(src, dst)
     return dst
+
+
+def fifo_in(root: Path, rel: str) -> Path:
+    """A named pipe where a file belongs (opening it for reading would block forever)."""
+    import os
+
+    path = root / rel
+    path.unlink(missing_ok=True)
+    os.mkfifo(path)
+    return path

@@ -13,7 +13,7 @@ from annotate.hyt import HyTDataset
 from annotate.hyt.shards import DatasetError
 from helpers_dataset import (
     add_stray_data_file, build, cli, copy_dataset, damage_zstd_page, deep_json, delete_data_file, edit_stats,
-    episodes_past_the_data, flat, rehash_manifest, remove_manifest, set_info, truncate_jpeg, truncate_parquet,
+    episodes_past_the_data, fifo_in, flat, rehash_manifest, remove_manifest, set_info, truncate_jpeg, truncate_parquet,
 )
 
 
@@ -114,3 +114,14 @@ def test_stats_of_the_wrong_type_behind_a_forged_manifest_name_stats_json(built,
     assert flat(str(stats)) in flat(output) and "notlistsofnumbers" in flat(output)
     with pytest.raises(DatasetError, match="not lists of numbers"):
         HyTDataset(root, weights={"act": 1.0})
+
+
+@pytest.mark.parametrize("rel", ["data/chunk-000/file-001.parquet", "meta/episodes/chunk-000/file-000.parquet",
+                                 "meta/stats.json"])
+def test_a_named_pipe_in_place_of_a_file_is_refused_without_blocking(built, tmp_path, rel):
+    root = copy_dataset(built["cs-jpeg"], tmp_path / "ds")
+    pipe = fifo_in(root, rel)
+    for args in (("hyt", "preview", root, "-n", "2"), ("view", root, "--save", tmp_path / "x.rrd")):
+        code, output = cli(*args)
+        assert code == 2 and "Traceback" not in output, output
+        assert flat(str(pipe)) in flat(output) and "notaregularfile" in flat(output), output

@@ -13,7 +13,7 @@ import pytest
 from annotate.dataset import data_files, dataset_files
 from helpers_dataset import (
     add_stray_data_file, build, change_action, cli, copy_dataset, deep_json, delete_data_file, damage_zstd_page,
-    edit_stats, episodes_past_the_data, flat, flip_jpeg_bytes, rehash_manifest, remove_manifest, set_info, truncate_jpeg,
+    edit_stats, episodes_past_the_data, fifo_in, flat, flip_jpeg_bytes, rehash_manifest, remove_manifest, set_info, truncate_jpeg,
     truncate_parquet,
 )
 
@@ -122,3 +122,12 @@ def test_episodes_meta_of_the_wrong_type_behind_a_forged_manifest(built, tmp_pat
     rehash_manifest(root)
     code, output = _validate(root)
     assert code == 1 and "meta/episodesrow0:length=x" in output, output
+
+
+@pytest.mark.parametrize("rel", ["data/chunk-000/file-000.parquet", "meta/tasks.parquet",
+                                 "meta/episodes/chunk-000/file-000.parquet", "meta/info.json"])
+def test_a_named_pipe_in_place_of_a_file_is_a_finding_not_a_hang(built, tmp_path, rel):
+    root = copy_dataset(built["cs-none"], tmp_path / "ds")
+    pipe = fifo_in(root, rel)
+    code, output = _validate(root)
+    assert code == 1 and flat(str(pipe)) in output, output
