@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from annotate import safe_io
 from annotate.episode import EpisodeError, check_finite
 from annotate.safe_pickle import ForbiddenPickleError, load_restricted
 from annotate.video import write_mp4
@@ -136,15 +137,11 @@ def fingerprint(folder: Path) -> str:
 
 
 def read_json(path: Path) -> dict[str, Any]:
-    if not path.exists():
-        raise EpisodeError(path, "missing file")
+    """A JSON object file, through the bounded, UTF-8, depth-limited loader (never a FIFO)."""
     try:
-        value = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise EpisodeError(path, f"invalid JSON ({exc})") from None
-    if not isinstance(value, dict):
-        raise EpisodeError(path, f"expected a JSON object, found {type(value).__name__}")
-    return value
+        return safe_io.load_json(path)
+    except safe_io.InputFileError as exc:
+        raise EpisodeError(exc.file, exc.reason) from None
 
 
 def _load_npy(folder: Path, rel: str) -> np.ndarray:

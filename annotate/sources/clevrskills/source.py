@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from annotate import safe_io
 from annotate.episode import AnnotatedEpisode, EpisodeError, EpisodeRef
 from annotate.motion import MotionThresholds
 from annotate.sources.clevrskills import native
@@ -69,7 +70,10 @@ def task_group(rel_parts: tuple[str, ...], prompt: str) -> str:
 
 
 def list_episodes(root: Path) -> tuple[list[EpisodeRef], list[dict[str, str]]]:
-    """Every `traj_*` folder under `root` (recursively), as cheap refs, plus listing rejects."""
+    """Every `traj_*` folder under `root` (recursively), as cheap refs, plus listing rejects.
+
+    An episode whose files are not regular files inside `root` (a FIFO, a device, a symlink that
+    leaves the input) is rejected here, before anything opens them (opening a FIFO blocks)."""
     root = Path(root)
     if not root.is_dir():
         raise FileNotFoundError(f"--input {root} is not a folder")
@@ -81,20 +85,29 @@ def list_episodes(root: Path) -> tuple[list[EpisodeRef], list[dict[str, str]]]:
             folder = Path(dirpath) / name
             key = folder.relative_to(root).as_posix()
             try:
-                info = native.read_json(folder / native.INFO)
-                prompts = info.get("prompts")
-                if not isinstance(prompts, list) or not prompts or not isinstance(prompts[0], str):
-                    raise EpisodeError(folder / native.INFO, "no 'prompts' list of strings")
-                textures = info.get("textures")
-                if not isinstance(textures, dict):
-                    raise EpisodeError(folder / native.INFO, "no 'textures' object (one entry per object)")
-            except EpisodeError as exc:
+                _check_files(root, folder)
+                info = safe_io.load_json(folder / native.INFO, root)
+                prompts = safe_io.field(info, "prompts", list, folder / native.INFO)
+                if not prompts or not isinstance(prompts[0], str):
+                    raise EpisodeError(folder / native.INFO, "field 'prompts' must be a non-empty list of strings")
+                textures = safe_io.field(info, "textures", dict, folder / native.INFO)
+            except (EpisodeError, safe_io.InputFileError) as exc:
                 rejects.append({"episode": key, "file": exc.file, "reason": exc.reason})
                 continue
             group = task_group(tuple(Path(key).parts[:-1]), resolve_placeholders(prompts[0]))
             refs.append(EpisodeRef(NAME, key, folder, group, len(textures), native.signature(folder)))
         dirnames[:] = [d for d in dirnames if not d.startswith("traj_") and not d.startswith(".")]
     return refs, rejects
+
+
+def _check_files(root: Path, folder: Path) -> None:
+    """The episode folder and each file annotation reads are inside `root` and regular files;
+    a missing one is left for the reader to report."""
+    safe_io.inside(root, folder)
+    for rel in (*native.REQUIRED, native.BASE_VIDEO):
+        path = folder / rel
+        if safe_io.exists(path):
+            safe_io.regular_file(path, root)
 
 
 def _gripper_texts(vacuum_on: np.ndarray, grasping: np.ndarray, cups: np.ndarray) -> np.ndarray:

@@ -1,0 +1,173 @@
+"""Reading files an attacker may have made: only regular files inside the input, bounded, checked.
+
+Every reader of metadata (ClevrSkills info.json / ep_info.json, a teleop episodes file, LeRobot's
+meta/info.json and episodes.jsonl) goes through here, so one place decides what a data file may
+be: a regular file (a FIFO named info.json would block `open` forever, a device could be read
+without end), inside the input folder once symlinks are resolved, of bounded size, UTF-8, JSON
+nested no deeper than a metadata file ever is, and of the shape the reader expects. Every refusal
+is an `InputFileError` naming the file and the problem; the caller decides whether that costs one
+episode or the whole input.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import stat
+from pathlib import Path, PurePosixPath, PureWindowsPath
+from typing import Any
+
+MAX_JSON_BYTES = 64 << 20  # a LeRobot episodes.jsonl of 100k episodes is ~20 MB
+MAX_JSON_DEPTH = 64  # real metadata nests 3-5 deep; 100,000 deep is an attack on the parser
+
+
+class InputFileError(ValueError):
+    """A data file that must not or cannot be read; `file` and `reason` say which and why."""
+
+    def __init__(self, file: str | Path, reason: str) -> None:
+        self.file = str(file)
+        self.reason = reason
+        super().__init__(f"{self.file}: {reason}")
+
+
+def _kind(mode: int) -> str:
+    for test, name in ((stat.S_ISFIFO, "a FIFO (named pipe)"), (stat.S_ISSOCK, "a socket"),
+                       (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"),
+                       (stat.S_ISDIR, "a folder")):
+        if test(mode):
+            return name
+    return "not a regular file"
+
+
+def inside(root: Path, path: Path) -> Path:
+    """`path` with symlinks resolved, refused when that lies outside `root`."""
+    real_root = Path(os.path.realpath(root))
+    real = Path(os.path.realpath(path))
+    if real != real_root and not real.is_relative_to(real_root):
+        raise InputFileError(path, f"resolves to {real}, outside --input {real_root}; data files and their symlinks "
+                                   "must stay inside the input folder (copy the file in instead)")
+    return real
+
+
+def regular_file(path: Path, root: Path | None = None) -> Path:
+    """Check that `path` exists, is a regular file and (given `root`) lies inside it, without
+    opening it (opening a FIFO blocks). Returns the resolved path."""
+    real = inside(root, path) if root is not None else Path(path)
+    try:
+        st = os.stat(real)
+    except FileNotFoundError:
+        raise InputFileError(path, "missing file") from None
+    except OSError as exc:
+        raise InputFileError(path, f"cannot be read ({exc.strerror or exc})") from None
+    if not stat.S_ISREG(st.st_mode):
+        raise InputFileError(path, f"is {_kind(st.st_mode)}, not a regular file; only regular files are read")
+    return real
+
+
+def exists(path: Path) -> bool:
+    """Whether anything (even a FIFO or a dangling symlink) is at `path`."""
+    return os.path.lexists(path)
+
+
+def read_bytes(path: Path, root: Path | None = None, max_bytes: int = MAX_JSON_BYTES) -> bytes:
+    """The bytes of a regular file inside `root`, refused beyond `max_bytes`."""
+    real = regular_file(path, root)
+    try:
+        # O_NONBLOCK: should the file have been swapped for a FIFO since the check, open returns at once
+        fd = os.open(real, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
+    except OSError as exc:
+        raise InputFileError(path, f"cannot be opened ({exc.strerror or exc})") from None
+    with os.fdopen(fd, "rb") as fh:
+        if not stat.S_ISREG(os.fstat(fh.fileno()).st_mode):
+            raise InputFileError(path, "is not a regular file; only regular files are read")
+        data = fh.read(max_bytes + 1)
+    if len(data) > max_bytes:
+        raise InputFileError(path, f"is larger than {max_bytes >> 20} MiB, more than a metadata file ever needs")
+    return data
+
+
+def read_text(path: Path, root: Path | None = None, max_bytes: int = MAX_JSON_BYTES) -> str:
+    """A regular file's text, which must be UTF-8 (the error gives the first bad byte's offset)."""
+    data = read_bytes(path, root, max_bytes)
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise InputFileError(path, f"is not UTF-8 text (byte {exc.start}: {data[exc.start:exc.start + 1]!r}); "
+                                   "save it as UTF-8") from None
+
+
+def parse_json(text: str, where: str | Path, max_depth: int = MAX_JSON_DEPTH) -> Any:
+    """Parse JSON text; InputFileError (naming `where`) for invalid JSON, NaN / Infinity or nesting
+    deeper than `max_depth`."""
+    def no_constants(name: str) -> Any:
+        raise ValueError(f"{name} is not JSON")
+
+    try:
+        value = json.loads(text, parse_constant=no_constants)
+    except RecursionError:
+        raise InputFileError(where, f"JSON nested deeper than {max_depth} levels") from None
+    except ValueError as exc:  # JSONDecodeError is a ValueError
+        raise InputFileError(where, f"invalid JSON ({exc})") from None
+    _check_depth(value, where, max_depth)
+    return value
+
+
+def _check_depth(value: Any, where: str | Path, max_depth: int) -> None:
+    stack = [(value, 1)]
+    while stack:
+        v, depth = stack.pop()
+        if isinstance(v, (dict, list)):
+            if depth > max_depth:
+                raise InputFileError(where, f"JSON nested deeper than {max_depth} levels")
+            stack.extend((c, depth + 1) for c in (v.values() if isinstance(v, dict) else v))
+
+
+def load_json(path: Path, root: Path | None = None, expect: type = dict, max_bytes: int = MAX_JSON_BYTES) -> Any:
+    """A JSON file read through every check above, whose top level must be an `expect`."""
+    value = parse_json(read_text(path, root, max_bytes), path)
+    if not isinstance(value, expect):
+        raise InputFileError(path, f"expected a JSON {_json_name(expect)} at the top level, found {_json_name(type(value))}")
+    return value
+
+
+_JSON_NAMES = {dict: "object", list: "array", str: "string", int: "integer", float: "number", bool: "true/false",
+               type(None): "null"}
+
+
+def _json_name(t: Any) -> str:
+    if isinstance(t, tuple):
+        return " or ".join(_json_name(x) for x in t)
+    return _JSON_NAMES.get(t, getattr(t, "__name__", str(t)))
+
+
+def field(obj: dict[str, Any], key: str, expect: type | tuple[type, ...], where: str | Path, *,
+          required: bool = True, default: Any = None, path: str | None = None) -> Any:
+    """obj[key], checked to be an `expect` (bool never passes for a number); InputFileError naming
+    the file and the field otherwise."""
+    name = path or key
+    if key not in obj or obj[key] is None:
+        if required:
+            raise InputFileError(where, f"no field '{name}'")
+        return default
+    value = obj[key]
+    kinds = expect if isinstance(expect, tuple) else (expect,)
+    ok = isinstance(value, kinds) and not (isinstance(value, bool) and bool not in kinds)
+    if not ok:
+        raise InputFileError(where, f"field '{name}' must be a JSON {_json_name(expect)}, found "
+                                    f"{_json_name(type(value))} {json.dumps(value)[:60]}")
+    return value
+
+
+def relative_entry(root: Path, name: Any, where: str | Path) -> Path:
+    """The file a manifest entry names, which must be a relative path that stays inside `root`."""
+    if not isinstance(name, str) or not name.strip():
+        raise InputFileError(where, f"entry {name!r} is not a file name")
+    if "\x00" in name:
+        raise InputFileError(where, f"entry {name!r} holds a NUL byte")
+    posix, windows = PurePosixPath(name), PureWindowsPath(name)
+    if posix.is_absolute() or windows.is_absolute() or windows.drive:
+        raise InputFileError(where, f"names the absolute path {name}; entries must be relative to the input folder")
+    if ".." in posix.parts or ".." in windows.parts:
+        raise InputFileError(where, f"names {name}, which climbs out of the input folder with '..'; "
+                                    "entries must be relative paths inside it")
+    return Path(root) / posix
