@@ -8,7 +8,6 @@ options, so every worker resolves columns and types the same way.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -55,12 +54,15 @@ class InputLayout:
 
 def detect_kind(root: Path) -> str | None:
     """LEROBOT_V30 / LEROBOT_V21 / PLAIN, or None when the folder is none of them."""
+    from annotate import safe_io
+
     info = root / "meta" / "info.json"
-    if info.is_file():
+    if safe_io.exists(info):
         try:
-            version = str(json.loads(info.read_text()).get("codebase_version", ""))
-        except json.JSONDecodeError as exc:
-            raise LayoutError(f"{info}: invalid JSON ({exc})") from None
+            data = safe_io.load_json(info, root)
+            version = safe_io.field(data, "codebase_version", str, info, required=False, default="")
+        except safe_io.InputFileError as exc:
+            raise LayoutError(f"{exc}; fix or replace meta/info.json (a LeRobot dataset's description)") from None
         if version.startswith("v3"):
             return LEROBOT_V30
         if version in ("v2.0", "v2.1"):

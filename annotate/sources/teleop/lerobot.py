@@ -12,7 +12,8 @@ from info.json's templates, as lerobot resolves them.
 from __future__ import annotations
 
 import hashlib
-import json
+import math
+import string
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -22,6 +23,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from annotate import safe_io
 from annotate.episode import EpisodeError
 from annotate.sources.teleop.layout import LEROBOT_V21, LEROBOT_V30, Camera, InputLayout, LayoutError
 
@@ -63,32 +65,104 @@ def _image_shape(feature: dict[str, Any]) -> tuple[int, int, int]:
     raise ValueError(f"cannot tell the image size from {feature}")
 
 
-def read_info(root: Path) -> dict[str, Any]:
+# The keys each path template may use, as lerobot fills them.
+_TEMPLATE_KEYS = {
+    (LEROBOT_V30, "data_path"): {"chunk_index", "file_index"},
+    (LEROBOT_V30, "video_path"): {"video_key", "chunk_index", "file_index"},
+    (LEROBOT_V21, "data_path"): {"episode_chunk", "episode_index"},
+    (LEROBOT_V21, "video_path"): {"episode_chunk", "video_key", "episode_index"},
+}
+
+
+def _usage(exc: safe_io.InputFileError, what: str = "fix meta/info.json") -> LayoutError:
+    return LayoutError(f"{exc}; {what}")
+
+
+def _check_template(path: Path, key: str, template: str, kind: str) -> None:
+    """A path template that names only lerobot's keys and stays inside the dataset."""
+    allowed = _TEMPLATE_KEYS[(kind, key)]
+    try:
+        fields = [f for _, f, _, _ in string.Formatter().parse(template) if f is not None]
+    except ValueError as exc:
+        raise LayoutError(f"{path}: '{key}' {template!r} is not a path template ({exc}); fix meta/info.json") from None
+    unknown = sorted(set(fields) - allowed)
+    if unknown or "" in fields:
+        raise LayoutError(f"{path}: '{key}' {template!r} uses keys {unknown or ['{}']}; a {kind} template may use only "
+                          f"{', '.join('{' + k + '}' for k in sorted(allowed))}; fix meta/info.json")
+    try:
+        sample = template.format(**{k: 0 if k != "video_key" else "cam" for k in allowed})
+        safe_io.relative_entry(Path("."), sample, path)
+    except safe_io.InputFileError as exc:
+        raise LayoutError(f"{path}: '{key}' {exc.reason}; fix meta/info.json") from None
+    except (ValueError, TypeError, IndexError, KeyError) as exc:
+        raise LayoutError(f"{path}: '{key}' {template!r} cannot be filled in ({type(exc).__name__}: {exc}); fix meta/info.json") from None
+
+
+def read_info(root: Path, kind: str | None = None) -> dict[str, Any]:
+    """meta/info.json, checked field by field (LayoutError naming the file and the field)."""
     path = root / "meta" / "info.json"
     try:
-        info = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as exc:
-        raise LayoutError(f"{path}: cannot read ({exc})") from None
-    for key in ("fps", "features", "data_path"):
-        if key not in info:
-            raise LayoutError(f"{path}: no '{key}' (not a LeRobot dataset?)")
+        info = safe_io.load_json(path, root)
+        for key in ("fps", "features", "data_path"):
+            if key not in info:
+                raise LayoutError(f"{path}: no '{key}' (not a LeRobot dataset?)")
+        fps = safe_io.field(info, "fps", (int, float), path)
+        features = safe_io.field(info, "features", dict, path)
+        data_path = safe_io.field(info, "data_path", str, path)
+        video_path = safe_io.field(info, "video_path", str, path, required=False)
+        chunks = safe_io.field(info, "chunks_size", int, path, required=False, default=1000)
+        safe_io.field(info, "robot_type", str, path, required=False)
+        for name, feat in features.items():
+            if not isinstance(feat, dict):
+                raise safe_io.InputFileError(path, f"field 'features.{name}' must be a JSON object, found {type(feat).__name__}")
+            safe_io.field(feat, "dtype", str, path, path=f"features.{name}.dtype")
+            shape = safe_io.field(feat, "shape", list, path, required=False, default=[], path=f"features.{name}.shape")
+            if not all(isinstance(n, int) and not isinstance(n, bool) and n >= 0 for n in shape):
+                raise safe_io.InputFileError(path, f"field 'features.{name}.shape' must be a list of non-negative integers, found {shape}")
+    except safe_io.InputFileError as exc:
+        raise _usage(exc) from None
+    if not (math.isfinite(fps) and fps > 0):
+        raise LayoutError(f"{path}: field 'fps' must be a positive number, found {fps}; fix meta/info.json")
+    if chunks < 1:
+        raise LayoutError(f"{path}: field 'chunks_size' must be at least 1, found {chunks}; fix meta/info.json")
+    kind = kind or (LEROBOT_V30 if str(info.get("codebase_version", "")).startswith("v3") else LEROBOT_V21)
+    _check_template(path, "data_path", data_path, kind)
+    has_video = any(f.get("dtype") == "video" for f in features.values())
+    if has_video and video_path is None:
+        raise LayoutError(f"{path}: features of dtype video but no 'video_path'; fix meta/info.json")
+    if video_path is not None:
+        _check_template(path, "video_path", video_path, kind)
     return info
 
 
+def _readable_parquet(root: Path, files: list[Path]) -> pa.Schema | None:
+    """The schema of the first data file that is a regular file inside `root` and reads."""
+    for f in files:
+        try:
+            safe_io.regular_file(f, root)
+            return pq.read_schema(f)
+        except (safe_io.InputFileError, OSError, pa.ArrowException):
+            continue
+    return None
+
+
 def open_layout(root: Path, kind: str) -> InputLayout:
-    info = read_info(root)
+    info = read_info(root, kind)
     features = info["features"]
     cameras = []
     for key, feat in features.items():
         if feat.get("dtype") in ("image", "video"):
             try:
                 cameras.append(Camera(key, feat["dtype"], _image_shape(feat)))
-            except ValueError as exc:
+            except (ValueError, TypeError, KeyError) as exc:
                 raise LayoutError(f"{root / 'meta/info.json'}: feature {key}: {exc}") from None
     files = sorted((root / "data").glob("chunk-*/*.parquet"))
     if not files:
         raise LayoutError(f"{root / 'data'}: no Parquet data files (info.json data_path is {info['data_path']!r})")
-    schema = pq.read_schema(files[0])
+    schema = _readable_parquet(root, files)
+    if schema is None:
+        raise LayoutError(f"{root / 'data'}: none of the {len(files)} Parquet data files is a readable regular file "
+                          f"inside the dataset (e.g. {files[0]}); restore the data files")
     schema = pa.schema([f for f in schema], metadata=None)
     names = {k: _entry_names(f) for k, f in features.items()}
     sizes = {k: int(f["shape"][0]) for k, f in features.items()
@@ -99,48 +173,109 @@ def open_layout(root: Path, kind: str) -> InputLayout:
 
 
 @lru_cache(maxsize=8)
-def _episodes_cached(root: str, kind: str, stamp: tuple[int, int]) -> tuple[LeRobotEpisode, ...]:
-    return tuple(_read_episodes(Path(root), kind))
+def _episodes_cached(root: str, kind: str, stamp: tuple[int, int]) -> tuple[tuple[LeRobotEpisode, ...], tuple[dict[str, str], ...]]:
+    eps, rejects = _read_episodes(Path(root), kind)
+    return tuple(eps), tuple(rejects)
+
+
+def _stamp(layout: InputLayout) -> tuple[int, int]:
+    meta = layout.root / ("meta/episodes" if layout.kind == LEROBOT_V30 else EPISODES_V21)
+    st = meta.stat() if meta.exists() else None
+    return (st.st_mtime_ns, st.st_size) if st else (0, 0)
 
 
 def episodes(layout: InputLayout) -> tuple[LeRobotEpisode, ...]:
-    """Every episode of the dataset, from its episode metadata (cached per process)."""
-    meta = layout.root / ("meta/episodes" if layout.kind == LEROBOT_V30 else EPISODES_V21)
-    st = meta.stat() if meta.exists() else None
-    stamp = (st.st_mtime_ns, st.st_size) if st else (0, 0)
-    return _episodes_cached(str(layout.root), layout.kind, stamp)
+    """Every usable episode of the dataset, from its episode metadata (cached per process)."""
+    return _episodes_cached(str(layout.root), layout.kind, _stamp(layout))[0]
 
 
-def _read_episodes(root: Path, kind: str) -> list[LeRobotEpisode]:
-    info = read_info(root)
+def listing_rejects(layout: InputLayout) -> list[dict[str, str]]:
+    """Episode records of the metadata that cannot be used, each with the file and the reason."""
+    return [dict(r) for r in _episodes_cached(str(layout.root), layout.kind, _stamp(layout))[1]]
+
+
+def _read_episodes(root: Path, kind: str) -> tuple[list[LeRobotEpisode], list[dict[str, str]]]:
+    info = read_info(root, kind)
     video_keys = [k for k, f in info["features"].items() if f.get("dtype") == "video"]
     if kind == LEROBOT_V30:
-        return _episodes_v30(root, info, video_keys)
-    return _episodes_v21(root, info, video_keys)
+        eps, rejects = _episodes_v30(root, info, video_keys)
+    else:
+        eps, rejects = _episodes_v21(root, info, video_keys)
+    seen: set[int] = set()
+    unique = []
+    for ep in eps:
+        if ep.index in seen:
+            rejects.append({"episode": episode_key(ep.index), "file": str(ep.data_file),
+                            "reason": f"episode_index {ep.index} appears twice in the episode metadata"})
+            continue
+        seen.add(ep.index)
+        unique.append(ep)
+    return unique, rejects
 
 
-def _episodes_v30(root: Path, info: dict[str, Any], video_keys: list[str]) -> list[LeRobotEpisode]:
+def _int(r: dict[str, Any], key: str, where: str, minimum: int = 0) -> int:
+    v = r.get(key)
+    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < minimum:
+        raise safe_io.InputFileError(where, f"field '{key}' must be an integer >= {minimum}, found {v!r}")
+    return int(v)
+
+
+def _tasks(r: dict[str, Any], where: str) -> tuple[str, ...]:
+    tasks = r.get("tasks")
+    if tasks is None:
+        return ()
+    if not isinstance(tasks, (list, tuple)) or not all(isinstance(t, str) for t in tasks):
+        raise safe_io.InputFileError(where, f"field 'tasks' must be a list of strings, found {tasks!r:.60}")
+    return tuple(tasks)
+
+
+def _episodes_v30(root: Path, info: dict[str, Any], video_keys: list[str]) -> tuple[list[LeRobotEpisode], list[dict[str, str]]]:
     paths = sorted((root / "meta" / "episodes").glob("chunk-*/file-*.parquet"))
     if not paths:
         raise LayoutError(f"{root / 'meta/episodes'}: no episode metadata files (chunk-NNN/file-NNN.parquet)")
     wanted = ["episode_index", "tasks", "length", "data/chunk_index", "data/file_index", "dataset_from_index"]
     for key in video_keys:
         wanted += [f"videos/{key}/chunk_index", f"videos/{key}/file_index", f"videos/{key}/from_timestamp"]
-    rows: list[dict[str, Any]] = []
+    rows: list[tuple[str, dict[str, Any]]] = []
     for p in paths:
-        names = pq.read_schema(p).names
-        missing = [c for c in wanted if c not in names]
-        if missing:
-            raise LayoutError(f"{p}: missing episode metadata columns {missing}; columns found: {names}")
-        rows.extend(pq.read_table(p, columns=wanted).to_pylist())
+        try:
+            safe_io.regular_file(p, root)
+            names = pq.read_schema(p).names
+            missing = [c for c in wanted if c not in names]
+            if missing:
+                raise LayoutError(f"{p}: missing episode metadata columns {missing}; columns found: {names}")
+            rows.extend((str(p), r) for r in pq.read_table(p, columns=wanted).to_pylist())
+        except safe_io.InputFileError as exc:
+            raise LayoutError(f"{exc}; the episode metadata must be regular files inside the dataset") from None
+        except (OSError, pa.ArrowException) as exc:
+            raise LayoutError(f"{p}: unreadable episode metadata ({type(exc).__name__}: {exc}); restore it from the "
+                              "original dataset (it lists every episode, so nothing can be annotated without it)") from None
     # Rows of one data file are the episodes stored in it, in order: the file's first row is the
     # smallest dataset_from_index among them.
+    good: list[tuple[str, dict[str, Any]]] = []
+    rejects: list[dict[str, str]] = []
+    for where, r in rows:
+        try:
+            for key in ("episode_index", "length", "data/chunk_index", "data/file_index", "dataset_from_index",
+                        *(f"videos/{k}/{f}" for k in video_keys for f in ("chunk_index", "file_index"))):
+                _int(r, key, where, minimum=1 if key == "length" else 0)
+            _tasks(r, where)
+            for k in video_keys:
+                ts = r.get(f"videos/{k}/from_timestamp")
+                if isinstance(ts, bool) or not isinstance(ts, (int, float)) or not math.isfinite(ts) or ts < 0:
+                    raise safe_io.InputFileError(where, f"field 'videos/{k}/from_timestamp' must be a time >= 0, found {ts!r}")
+        except safe_io.InputFileError as exc:
+            idx = r.get("episode_index")
+            rejects.append({"episode": episode_key(idx) if isinstance(idx, int) and idx >= 0 else f"{where} row {len(good) + len(rejects)}",
+                            "file": exc.file, "reason": exc.reason})
+            continue
+        good.append((where, r))
     file_start: dict[tuple[int, int], int] = {}
-    for r in rows:
+    for _, r in good:
         loc = (r["data/chunk_index"], r["data/file_index"])
         file_start[loc] = min(file_start.get(loc, r["dataset_from_index"]), r["dataset_from_index"])
     out = []
-    for r in sorted(rows, key=lambda r: r["episode_index"]):
+    for _, r in sorted(good, key=lambda wr: wr[1]["episode_index"]):
         loc = (r["data/chunk_index"], r["data/file_index"])
         data_file = root / info["data_path"].format(chunk_index=loc[0], file_index=loc[1])
         videos = tuple(
@@ -151,30 +286,38 @@ def _episodes_v30(root: Path, info: dict[str, Any], video_keys: list[str]) -> li
         )
         out.append(LeRobotEpisode(int(r["episode_index"]), tuple(r["tasks"] or ()), int(r["length"]), data_file,
                                   int(r["dataset_from_index"]) - file_start[loc], videos))
-    return out
+    return out, rejects
 
 
-def _episodes_v21(root: Path, info: dict[str, Any], video_keys: list[str]) -> list[LeRobotEpisode]:
+def _episodes_v21(root: Path, info: dict[str, Any], video_keys: list[str]) -> tuple[list[LeRobotEpisode], list[dict[str, str]]]:
     path = root / EPISODES_V21
-    if not path.exists():
+    if not safe_io.exists(path):
         raise LayoutError(f"{path}: missing (LeRobot v2.1 lists its episodes there)")
+    try:
+        text = safe_io.read_text(path, root)
+    except safe_io.InputFileError as exc:
+        raise LayoutError(f"{exc}; it lists every episode of a LeRobot v2.1 dataset: restore it") from None
     chunks = int(info.get("chunks_size", 1000))
-    out = []
-    for n, line in enumerate(path.read_text().splitlines(), 1):
+    out, rejects = [], []
+    for n, line in enumerate(text.splitlines(), 1):
         if not line.strip():
             continue
+        where = f"{path}:{n}"
         try:
-            r = json.loads(line)
-            idx, length = int(r["episode_index"]), int(r["length"])
-            tasks = r.get("tasks") or []
-        except (json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
-            raise LayoutError(f"{path}: line {n} is not an episode record ({exc})") from None
+            r = safe_io.parse_json(line, where)
+            if not isinstance(r, dict):
+                raise safe_io.InputFileError(where, f"expected an episode record (a JSON object), found {type(r).__name__}")
+            idx, length = _int(r, "episode_index", where), _int(r, "length", where, minimum=1)
+            tasks = _tasks(r, where)
+        except safe_io.InputFileError as exc:
+            rejects.append({"episode": f"{EPISODES_V21} line {n}", "file": str(path), "reason": f"line {n}: {exc.reason}"})
+            continue
         chunk = idx // chunks
         data_file = root / info["data_path"].format(episode_chunk=chunk, episode_index=idx)
         videos = tuple((key, root / info["video_path"].format(episode_chunk=chunk, video_key=key, episode_index=idx), 0.0)
                        for key in video_keys)
-        out.append(LeRobotEpisode(idx, tuple(tasks), length, data_file, 0, videos))
-    return sorted(out, key=lambda e: e.index)
+        out.append(LeRobotEpisode(idx, tasks, length, data_file, 0, videos))
+    return sorted(out, key=lambda e: e.index), rejects
 
 
 def episode_key(index: int) -> str:
@@ -208,8 +351,10 @@ def signature(ep: LeRobotEpisode) -> str:
 
 def read_episode_table(layout: InputLayout, ep: LeRobotEpisode) -> pa.Table:
     """The episode's rows as stored, checked against its metadata (count and episode_index)."""
-    if not ep.data_file.exists():
-        raise EpisodeError(ep.data_file, "missing data file")
+    try:
+        safe_io.regular_file(ep.data_file, layout.root)
+    except safe_io.InputFileError as exc:
+        raise EpisodeError(exc.file, f"data file {exc.reason}") from None
     try:
         pf = pq.ParquetFile(ep.data_file)
         if layout.kind == LEROBOT_V21:

@@ -36,6 +36,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import pyarrow as pa
 
+from annotate import safe_io
 from annotate.episode import AnnotatedEpisode, EpisodeError, EpisodeRef, check_finite
 from annotate.motion import MotionThresholds
 from annotate.schema import IMAGE_TYPE, frame_schema
@@ -233,7 +234,7 @@ def open_input(root: Path) -> tuple[InputLayout, list[EpisodeRef], list[dict[str
     layout = lerobot.open_layout(root, kind)
     refs = [EpisodeRef(NAME, lerobot.episode_key(ep.index), ep.data_file, "teleop", 2, lerobot.signature(ep))
             for ep in lerobot.episodes(layout)]
-    return layout, refs, []
+    return layout, refs, lerobot.listing_rejects(layout)
 
 
 def _is_dataset(folder: Path) -> bool:
@@ -456,6 +457,11 @@ def _camera_frames(loaded: _Loaded, options: TeleopOptions, cam: Camera, kept: n
         raise EpisodeError(loaded.file, "no timestamp column to find the video frames by")
     ts = loaded.table.column("timestamp").to_numpy().astype(np.float64)[kept]
     path, times = lerobot.episode_video_times(ep, cam.key, ts)
+    if safe_io.exists(path):
+        try:
+            safe_io.regular_file(path, options.layout.root)
+        except safe_io.InputFileError as exc:
+            raise EpisodeError(exc.file, f"video {exc.reason}") from None
     fps = options.layout.fps or 30.0
     return video_frames_at(path, times, size, tolerance_s=0.5 / fps + 1e-4)
 
