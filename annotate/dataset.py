@@ -58,8 +58,12 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
     """Write via a temporary file in the same folder and rename: readers see all or nothing."""
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
+    try:
+        tmp.write_bytes(data)
+        os.replace(tmp, path)
+    except BaseException:  # a full disk or Ctrl-C: leave no half-written file behind
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def atomic_write_json(path: Path, obj: Any) -> None:
@@ -152,9 +156,13 @@ class Staging:
     def write_ok(self, key: str, table: pa.Table, sidecar: dict[str, Any]) -> None:
         slug = episode_slug(key)
         tmp = self.episodes / f".{slug}.arrow.tmp{os.getpid()}"
-        with pa.OSFile(str(tmp), "wb") as sink, pa.ipc.new_file(sink, table.schema) as writer:
-            writer.write_table(table)
-        os.replace(tmp, self.episodes / f"{slug}.arrow")
+        try:
+            with pa.OSFile(str(tmp), "wb") as sink, pa.ipc.new_file(sink, table.schema) as writer:
+                writer.write_table(table)
+            os.replace(tmp, self.episodes / f"{slug}.arrow")
+        except BaseException:  # a full disk or Ctrl-C: leave no half-written file behind
+            tmp.unlink(missing_ok=True)
+            raise
         atomic_write_json(self.episodes / f"{slug}.json", {**sidecar, "status": "ok"})
 
     def write_reject(self, key: str, sidecar: dict[str, Any]) -> None:
@@ -165,6 +173,10 @@ class Staging:
     def table(self, key: str) -> pa.Table:
         with pa.memory_map(str(self.episodes / f"{episode_slug(key)}.arrow")) as source:
             return pa.ipc.open_file(source).read_all()
+
+    def staged(self, keys: list[str]) -> int:
+        """How many of `keys` have a staged result (done, or rejected)."""
+        return sum((self.episodes / f"{episode_slug(k)}.json").exists() for k in keys)
 
     def remove(self) -> None:
         shutil.rmtree(self.dir, ignore_errors=True)

@@ -43,6 +43,31 @@ class UsageError(Exception):
     """A problem with the command line or the output folder; nothing was written."""
 
 
+class Interrupted(Exception):
+    """Ctrl-C: the run stopped; `staged` of `total` episodes are kept for the rerun."""
+
+    def __init__(self, out: Path, staged: int, total: int) -> None:
+        self.out, self.staged, self.total = out, staged, total
+        super().__init__(f"interrupted: {staged} of {total} episodes staged in {out}; run the same command again to finish")
+
+
+class OutputError(Exception):
+    """--out cannot be written (read-only, not a folder, disk full); `staged` episodes are kept."""
+
+    def __init__(self, out: Path, exc: OSError, staged: int, total: int) -> None:
+        self.out, self.staged, self.total = out, staged, total
+        self.errno = exc.errno
+        self.path = exc.filename or out
+        super().__init__(f"cannot write {self.path} ({exc.strerror or exc})")
+
+
+def _ignore_sigint() -> None:
+    """Workers leave Ctrl-C to the main process, which stops the run and reports it."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 @dataclass(frozen=True)
 class SourceSpec:
     """A source as the pipeline sees it. `annotate` must be a module-level function (it is
@@ -188,10 +213,33 @@ def run(
 ) -> RunSummary:
     start = time.perf_counter()
     console = console or Console(stderr=True)
-    keys = [r.key for r in selected]
-    fingerprint = run_fingerprint(spec, keys, selection)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out} is a file, not a folder; choose another --out")
     if out.exists() and any(p.name != ".lock" for p in out.iterdir()) and not _is_ours(out):
         raise UsageError(f"--out {out} is not empty and holds no hyt-annotate dataset; choose another folder")
+    keys = [r.key for r in selected]
+    try:
+        return _run_locked(spec, selected, out, keys, start, console, workers=workers, listed=listed,
+                           listing_rejects=listing_rejects, selection=selection, input_path=input_path,
+                           command=command, file_mb=file_mb, overwrite=overwrite, progress=progress)
+    except KeyboardInterrupt:
+        raise Interrupted(out, _staged(out, keys), len(keys)) from None
+    except OSError as exc:
+        raise OutputError(out, exc, _staged(out, keys), len(keys)) from None
+
+
+def _staged(out: Path, keys: list[str]) -> int:
+    try:
+        return Staging(out).staged(keys)
+    except OSError:
+        return 0
+
+
+def _run_locked(spec: SourceSpec, selected: list[EpisodeRef], out: Path, keys: list[str], start: float,
+                console: Console, *, workers: int, listed: int, listing_rejects: list[dict[str, str]],
+                selection: dict[str, Any], input_path: Path, command: str, file_mb: float, overwrite: bool,
+                progress: bool) -> RunSummary:
+    fingerprint = run_fingerprint(spec, keys, selection)
     with _exclusive(out):
         state = _check_out(out, fingerprint, overwrite)
         if state == "complete":
@@ -276,20 +324,24 @@ def _map(spec: SourceSpec, schema: pa.Schema, out: Path, pending: list[EpisodeRe
                 finished(_work(ref, spec, schema, out))
             return
         ctx = mp.get_context("forkserver")
-        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_ignore_sigint) as pool:
             inflight = set()
             queue = iter(pending)
             for ref in queue:  # keep a bounded number of tasks in flight
                 inflight.add(pool.submit(_work, ref, spec, schema, out))
                 if len(inflight) >= workers * 4:
                     break
-            while inflight:
-                finished_now, inflight = wait(inflight, return_when=FIRST_COMPLETED)
-                for fut in finished_now:
-                    finished(fut.result())
-                    nxt = next(queue, None)
-                    if nxt is not None:
-                        inflight.add(pool.submit(_work, nxt, spec, schema, out))
+            try:
+                while inflight:
+                    finished_now, inflight = wait(inflight, return_when=FIRST_COMPLETED)
+                    for fut in finished_now:
+                        finished(fut.result())
+                        nxt = next(queue, None)
+                        if nxt is not None:
+                            inflight.add(pool.submit(_work, nxt, spec, schema, out))
+            except BaseException:  # Ctrl-C or a full disk: let running episodes finish staging, start no more
+                pool.shutdown(wait=True, cancel_futures=True)
+                raise
 
 
 def _summary_of(sidecar: dict[str, Any]) -> dict[str, Any]:

@@ -7,7 +7,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from annotate.commands.common import AxisCm, FileMb, Images, Overwrite, Quiet, SubsetSeed, default_workers, fail, no_episodes, run_or_fail, select_or_fail
+from annotate.commands.common import AxisCm, FileMb, Images, Overwrite, Quiet, SubsetSeed, check_run_options, default_workers, fail, no_episodes, run_or_fail, select_or_fail
 
 clevrskills_app = typer.Typer(
     help="Annotate ClevrSkills demos (native traj_* folders) with the oracle's subtasks and motion directions.",
@@ -48,6 +48,7 @@ def clevrskills(
     from annotate.resources import resource_dir
     from annotate.sources.clevrskills import source
 
+    check_run_options(workers, file_mb, demos, **{"--close-cm": close_cm, "--axis-cm": axis_cm})
     input_path = (input or resource_dir("data_samples") / "clevrskills").resolve()
     out_path = (out or Path("annotations") / "clevrskills").resolve()
     if image_size < 16:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import errno
+import math
 import os
 import shlex
 import sys
@@ -14,7 +16,7 @@ from rich.console import Console
 
 if TYPE_CHECKING:
     from annotate.episode import EpisodeRef
-    from annotate.pipeline import RunSummary, SourceSpec
+    from annotate.pipeline import OutputError, RunSummary, SourceSpec
 
 console = Console(stderr=True)
 
@@ -43,6 +45,29 @@ def fail(message: str, code: int = 2) -> None:
     raise typer.Exit(code)
 
 
+def check_number(flag: str, value: float | None, *, minimum: float = 0.0, strict: bool = True) -> None:
+    """A usage error unless `value` is a finite number above `minimum` (or at least it, not strict).
+    NaN must never pass: it compares false both ways and would be written into the metadata."""
+    if value is None:
+        return
+    ok = math.isfinite(value) and (value > minimum if strict else value >= minimum)
+    if not ok:
+        bound = f"{'greater than' if strict else 'at least'} {minimum:g}"
+        fail(f"{flag} must be a finite number {bound}, got {value}")
+
+
+def check_run_options(workers: int, file_mb: float, demos: int | None = None, **thresholds: float | None) -> None:
+    """The options every source command takes, checked before anything is listed or written;
+    `thresholds` maps a flag ('--axis-cm') to a value that must be a positive finite number."""
+    if workers < 1:
+        fail(f"--workers must be at least 1, got {workers}")
+    if demos is not None and demos < 1:
+        fail(f"--demos must be at least 1, got {demos} (leave it out to annotate every episode)")
+    check_number("--file-mb", file_mb)
+    for flag, value in thresholds.items():
+        check_number(flag, value)
+
+
 def no_episodes(input_path: Path, what: str, listing_rejects: list[dict[str, str]]) -> None:
     """Fail because the input holds no usable episode, showing the first listing reject."""
     example = (f" ({len(listing_rejects)} rejected, e.g. {listing_rejects[0]['file']}: {listing_rejects[0]['reason']})"
@@ -65,8 +90,9 @@ def run_or_fail(spec: SourceSpec, selected: list[EpisodeRef], *, refs: list[Epis
                 listing_rejects: list[dict[str, str]], input_path: Path, out_path: Path, demos: int | None,
                 seed: int, workers: int, file_mb: float, overwrite: bool, quiet: bool) -> RunSummary:
     """Run the pipeline for a source command, print the summary, and return it (usage errors exit 2)."""
-    from annotate.pipeline import UsageError, print_summary, run
+    from annotate.pipeline import Interrupted, OutputError, UsageError, print_summary, run
 
+    check_run_options(workers, file_mb)
     try:
         summary = run(
             spec, selected, out_path, workers=workers, listed=len(refs) + len(listing_rejects),
@@ -77,5 +103,26 @@ def run_or_fail(spec: SourceSpec, selected: list[EpisodeRef], *, refs: list[Epis
     except UsageError as exc:
         fail(str(exc))
         raise  # unreachable: fail() exits
+    except Interrupted as exc:
+        fail(str(exc), EXIT_INTERRUPTED)
+        raise
+    except OutputError as exc:
+        output_failed(exc)
+        raise
     print_summary(summary, console)
     return summary
+
+
+EXIT_INTERRUPTED = 130  # 128 + SIGINT, what shells report for Ctrl-C
+_DISK_FULL = (errno.ENOSPC, errno.EDQUOT)
+
+
+def output_failed(exc: "OutputError") -> None:
+    """Exit for an --out that cannot be written: 1 when a disk filled after episodes were staged
+    (they are kept, the rerun finishes), else 2 (nothing usable was written)."""
+    kept = f"{exc.staged} of {exc.total} episodes are staged in {exc.out} and kept"
+    if exc.errno in _DISK_FULL:
+        fail(f"{exc}: the disk is full. {kept}; free some space and run the same command again to finish",
+             1 if exc.staged else 2)
+    fail(f"--out {exc.out}: {exc} - choose a writable folder as --out (not read-only, not inside a file)"
+         + (f"; {kept}" if exc.staged else ""))

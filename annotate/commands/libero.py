@@ -8,7 +8,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from annotate.commands.common import AxisCm, FileMb, Images, Overwrite, Quiet, SubsetSeed, console, default_workers, fail, no_episodes, run_or_fail, select_or_fail
+from annotate.commands.common import check_run_options, AxisCm, FileMb, Images, Overwrite, Quiet, SubsetSeed, console, default_workers, fail, no_episodes, run_or_fail, select_or_fail
 from annotate.llm.cli_options import (LLM, LLMBackend, LLMCache, LLMConcurrency, LLMContextTokens, LLMMaxAttempts,
                                       LLMRetries, LLMTimeout, LLMUrl)
 from annotate.sources.libero.orientation import Orientation
@@ -85,6 +85,7 @@ def libero(
 
     if llm is not None and llm.strip().lower() == "none":
         llm = None  # the grounded planner, as without --llm
+    check_run_options(workers, file_mb, demos, **{"--close-cm": close_cm, "--axis-cm": axis_cm})
     if motion_horizon < 1:
         fail("--motion-horizon must be at least 1")
     input_path = (input or resource_dir("data_samples") / "libero").resolve()

@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import math
 from enum import Enum
 from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
 
-from annotate.commands.common import AxisCm, FileMb, Images, Overwrite, Quiet, SubsetSeed, console, default_workers, fail, no_episodes, run_or_fail, select_or_fail
+from annotate.commands.common import AxisCm, FileMb, Images, Overwrite, Quiet, SubsetSeed, console, check_number, check_run_options, default_workers, fail, no_episodes, run_or_fail, select_or_fail
 
 SAMPLE_DATASETS = ("lerobot_v3", "plain")
 
@@ -90,10 +91,14 @@ def teleop(
     from annotate.sources.teleop.actions import StillTolerance
     from annotate.sources.teleop.keyframes import GripperThresholds
 
-    if fps_out <= 0 or (fps_in is not None and fps_in <= 0):
-        fail("--fps-out and --fps-in must be positive")
-    if keyframe_cm <= 0:
-        fail("--keyframe-cm must be positive")
+    check_run_options(workers, file_mb, demos, **{
+        "--fps-out": fps_out, "--fps-in": fps_in, "--keyframe-cm": keyframe_cm, "--max-gap-s": max_gap_s,
+        "--close-cm": close_cm, "--axis-cm": axis_cm})
+    for flag, value in (("--still-mm", still_mm), ("--still-deg", still_deg), ("--still-gripper", still_gripper),
+                        ("--close-at", close_at), ("--open-at", open_at)):
+        check_number(flag, value, strict=False)
+    for flag, value in (("--gripper-open-value", gripper_open_value), ("--gripper-closed-value", gripper_closed_value)):
+        check_number(flag, value, minimum=-math.inf)
     if image_size < 16:
         fail("--image-size must be at least 16")
     if gripper_open_value == gripper_closed_value:

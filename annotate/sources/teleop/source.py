@@ -317,6 +317,23 @@ def _poses(loaded: _Loaded, options: TeleopOptions) -> tuple[np.ndarray, np.ndar
     return t, pos, rpy, grip
 
 
+# Readings may overshoot the declared open / closed values by this share of the range (sensor
+# noise); further out the declared range is wrong and grasp / release would be found in the
+# wrong places, so the episode is rejected rather than clipped.
+GRIPPER_SLACK = 0.05
+
+
+def _check_gripper_range(grip: np.ndarray, file: Path, options: TeleopOptions) -> None:
+    lo, hi = sorted((options.gripper_open_value, options.gripper_closed_value))
+    slack = GRIPPER_SLACK * (hi - lo)
+    bad = np.flatnonzero((grip < lo - slack) | (grip > hi + slack))
+    if bad.size:
+        row = int(bad[0])
+        raise EpisodeError(file, f"gripper column {options.columns.gripper[0]}: {bad.size} readings outside the declared range "
+                                 f"[{lo:g}, {hi:g}] (first {grip[row]:g} at row {row}); pass the gripper's real "
+                                 "--gripper-open-value and --gripper-closed-value")
+
+
 def annotate_episode(ref: EpisodeRef, options: TeleopOptions) -> AnnotatedEpisode:
     layout = options.layout
     loaded = _load(ref, layout)
@@ -328,6 +345,7 @@ def annotate_episode(ref: EpisodeRef, options: TeleopOptions) -> AnnotatedEpisod
     except InstructionError as exc:
         raise EpisodeError(file, str(exc)) from None
     t, pos, rpy, grip = _poses(loaded, options)
+    _check_gripper_range(grip, file, options)
     try:
         res = resample(t, options.fps_out, options.fps_in, options.max_gap_s)
     except TimestampError as exc:
