@@ -168,6 +168,14 @@ def _flat(arr: np.ndarray) -> np.ndarray:
     return arr.reshape(-1) if arr.ndim == 2 and arr.shape[1] == 1 else arr
 
 
+def _flags(folder: Path, rel: str, arr: np.ndarray) -> np.ndarray:
+    """A per-step flag array as bool: stored as bool or as 0 / 1 numbers, nothing else (strings
+    such as "False" would all read as true)."""
+    if arr.dtype.kind not in "biuf" or (arr.dtype.kind != "b" and not np.isin(arr, (0, 1)).all()):
+        raise EpisodeError(folder / rel, f"holds {arr.dtype} values, expected booleans (or 0 / 1)")
+    return arr.astype(bool)
+
+
 def read_episode(folder: str | Path) -> NativeEpisode:
     """Read and check the parts of an episode that annotation needs; EpisodeError on any problem."""
     folder = Path(folder)
@@ -195,8 +203,9 @@ def read_episode(folder: str | Path) -> NativeEpisode:
     ep_info = read_json(folder / EP_INFO)
     trace = read_trace(folder / TRACE, t)
     return NativeEpisode(
-        actions=actions, ee_pose=ee_pose, vacuum_on=vacuum_on.astype(bool), vacuum_grasping=grasping.astype(bool),
-        vacuum_ready=ready.astype(bool), success=success.astype(bool), trace=trace,
+        actions=actions, ee_pose=ee_pose, vacuum_on=_flags(folder, VACUUM_ON, vacuum_on),
+        vacuum_grasping=_flags(folder, VACUUM_GRASPING, grasping), vacuum_ready=_flags(folder, VACUUM_READY, ready),
+        success=_flags(folder, SUCCESS, success), trace=trace,
         info=info, ep_info=ep_info,
     )
 

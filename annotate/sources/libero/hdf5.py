@@ -97,12 +97,23 @@ def open_file(path: Path) -> DemoFile:
         if not demos:
             raise EpisodeError(path, "no data/demo_* groups")
         attrs = {k: _attr(v) for k, v in data.attrs.items()}
-        lengths = {k: int(data[k]["actions"].shape[0]) if "actions" in data[k] else 0 for k in demos}
+        lengths = {k: _listed_length(path, data[k], k) for k in demos}
         size = None
         images = data[demos[0]].get(BASE_IMAGES)
         if isinstance(images, h5py.Dataset) and images.ndim == 4:
             size = int(images.shape[1])
     return DemoFile(path, demos, lengths, attrs, size, ORIGINAL if attrs else OPENVLA)
+
+
+def _listed_length(path: Path, group: h5py.Group, key: str) -> int:
+    """A demo's step count from its actions, which must be a (T, ...) dataset (0 when absent)."""
+    actions = group.get("actions")
+    if actions is None:
+        return 0
+    if not isinstance(actions, h5py.Dataset) or actions.ndim < 1:
+        kind = "a group" if isinstance(actions, h5py.Group) else f"a dataset of shape {getattr(actions, 'shape', None)}"
+        raise EpisodeError(path, f"data/{key}/actions is {kind}, expected a (T, 7) dataset")
+    return int(actions.shape[0])
 
 
 def problem_info(attrs: dict[str, Any]) -> dict[str, Any]:
