@@ -22,6 +22,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from annotate import safe_io
 from annotate.episode import AnnotatedEpisode, EpisodeError, EpisodeRef, Segment
 from annotate.motion import MotionThresholds
 from annotate.sources.libero import cot, hdf5, tasks
@@ -78,12 +79,18 @@ def list_episodes(root: Path, suite: str | None = None) -> tuple[list[EpisodeRef
     root = Path(root)
     if not root.exists():
         raise FileNotFoundError(f"--input {root} does not exist")
-    files = [root] if root.is_file() else sorted(p for p in root.rglob("*") if p.suffix in (".hdf5", ".h5") and p.is_file())
+    files = [root] if root.is_file() else sorted(p for p in root.rglob("*") if p.suffix in (".hdf5", ".h5") and not p.is_dir())
     refs: list[EpisodeRef] = []
     rejects: list[dict[str, str]] = []
     sizes: dict[str, int] = {}
     for path in files:
         rel = path.name if root.is_file() else path.relative_to(root).as_posix()
+        try:
+            if not root.is_file():  # a FIFO would block h5py's open; a symlink may not leave the input
+                safe_io.regular_file(path, root)
+        except safe_io.InputFileError as exc:
+            rejects.append({"episode": rel, "file": exc.file, "reason": exc.reason})
+            continue
         try:
             listing = hdf5.open_file(path)
             resolved = tasks.resolve(path, listing.attrs, suite)
