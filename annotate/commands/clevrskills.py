@@ -7,7 +7,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from annotate.commands.common import AxisCm, FileMb, Images, Overwrite, Quiet, SubsetSeed, check_run_options, default_workers, fail, no_episodes, run_or_fail, select_or_fail
+from annotate.commands.common import AxisCm, FileMb, Images, Overwrite, Quiet, SubsetSeed, check_run_options, listing_interruptible, default_workers, fail, no_episodes, run_or_fail, select_or_fail
 
 clevrskills_app = typer.Typer(
     help="Annotate ClevrSkills demos (native traj_* folders) with the oracle's subtasks and motion directions.",
@@ -55,7 +55,8 @@ def clevrskills(
         fail("--image-size must be at least 16")
     try:
         thresholds = MotionThresholds(close_cm=close_cm, axis_cm=axis_cm)
-        refs, listing_rejects = source.list_episodes(input_path)
+        with listing_interruptible(input_path):
+            refs, listing_rejects = source.list_episodes(input_path)
     except (ValueError, FileNotFoundError) as exc:
         fail(str(exc))
     if not refs:

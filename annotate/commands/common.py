@@ -7,6 +7,8 @@ import math
 import os
 import shlex
 import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
 from enum import Enum
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
@@ -66,6 +68,15 @@ def check_run_options(workers: int, file_mb: float, demos: int | None = None, **
     check_number("--file-mb", file_mb)
     for flag, value in thresholds.items():
         check_number(flag, value)
+
+
+@contextmanager
+def listing_interruptible(input_path: Path) -> Iterator[None]:
+    """Ctrl-C while the input is being listed: nothing was written yet, say so (exit 130)."""
+    try:
+        yield
+    except KeyboardInterrupt:
+        fail(f"interrupted while listing {input_path}; nothing was written", EXIT_INTERRUPTED)
 
 
 def no_episodes(input_path: Path, what: str, listing_rejects: list[dict[str, str]]) -> None:

@@ -8,7 +8,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from annotate.commands.common import check_run_options, AxisCm, FileMb, Images, Overwrite, Quiet, SubsetSeed, console, default_workers, fail, no_episodes, run_or_fail, select_or_fail
+from annotate.commands.common import AxisCm, FileMb, Images, Overwrite, Quiet, SubsetSeed, check_run_options, console, default_workers, listing_interruptible, fail, no_episodes, run_or_fail, select_or_fail
 from annotate.llm.cli_options import (LLM, LLMBackend, LLMCache, LLMConcurrency, LLMContextTokens, LLMMaxAttempts,
                                       LLMRetries, LLMTimeout, LLMUrl)
 from annotate.sources.libero.orientation import Orientation
@@ -97,7 +97,8 @@ def libero(
 
             if suite not in suites():
                 fail(f"--suite {suite!r} is not a LIBERO suite; known: libero_spatial, libero_object, libero_goal, libero_10, libero_90, ...")
-        refs, listing_rejects, sizes = source.list_episodes(input_path, suite)
+        with listing_interruptible(input_path):
+            refs, listing_rejects, sizes = source.list_episodes(input_path, suite)
     except (ValueError, FileNotFoundError, ImportError) as exc:
         fail(str(exc))
     if not refs:

@@ -9,7 +9,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from annotate.commands.common import AxisCm, FileMb, Images, Overwrite, Quiet, SubsetSeed, console, check_number, check_run_options, default_workers, fail, no_episodes, run_or_fail, select_or_fail
+from annotate.commands.common import AxisCm, FileMb, Images, Overwrite, Quiet, SubsetSeed, console, check_number, check_run_options, listing_interruptible, default_workers, fail, no_episodes, run_or_fail, select_or_fail
 
 SAMPLE_DATASETS = ("lerobot_v3", "plain")
 
@@ -133,7 +133,8 @@ def _annotate_one(input_path: Path, out_path: Path, specs: dict[str, str | None]
     from annotate.sources.teleop.summary import filtered_counts, print_teleop_summary
 
     try:
-        layout, refs, listing_rejects = source.open_input(input_path)
+        with listing_interruptible(input_path):
+            layout, refs, listing_rejects = source.open_input(input_path)
     except LayoutError as exc:
         fail(str(exc))
     if not refs:

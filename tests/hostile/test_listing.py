@@ -14,7 +14,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from helpers_listing import (FAST, NOT_UTF8, assert_annotated, assert_outcome, copy_tree, deep_json, invoke,
-                             lerobot_v21_input, lerobot_v3_input, plain_input, read_records, write_records)
+                             lerobot_v21_input, lerobot_v3_input, plain_input, read_records)
 
 # --------------------------------------------------------------------------- ClevrSkills info.json / ep_info.json
 
@@ -138,8 +138,7 @@ def test_plain_bad_record_rejects_that_record(tmp_path, record, why):
     records = read_records(src)
     lines = [json.dumps(r) for r in records[1:]]
     lines.insert(0, record if isinstance(record, str) else json.dumps(record))
-    for name in ("episodes.jsonl",):
-        (src / name).write_text("\n".join(lines) + "\n")
+    (src / "episodes.jsonl").write_text("\n".join(lines) + "\n")
     out = tmp_path / "out"
     res = invoke("teleop", "--input", src, "--out", out, *FAST)
     assert_outcome(res.output, res.exit_code, 3, src / "episodes.jsonl", why)
@@ -321,9 +320,10 @@ def test_lerobot_v21_truncated_data_file_rejects_that_episode(tmp_path):
 
 
 def _libero_copy(tmp_path):
+    from annotate.resources import resource_dir
+
     src = tmp_path / "libero"
-    shutil.copytree(next(p for p in (pytest.importorskip("annotate.resources").resource_dir("data_samples") / "libero").iterdir()
-                         if p.is_dir()), src)
+    shutil.copytree(resource_dir("data_samples") / "libero", src, ignore=shutil.ignore_patterns("*.md"))
     return src, sorted(src.rglob("*.hdf5"))[0]
 
 
