@@ -13,8 +13,10 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import stat
-from pathlib import Path, PurePosixPath, PureWindowsPath
+from functools import lru_cache
+from pathlib import Path
 from typing import Any
 
 MAX_JSON_BYTES = 64 << 20  # a LeRobot episodes.jsonl of 100k episodes is ~20 MB
@@ -39,20 +41,52 @@ def _kind(mode: int) -> str:
     return "not a regular file"
 
 
+@lru_cache(maxsize=4096)
+def _realpath(path: str) -> str:
+    """Resolved folders, cached: listing checks every file of thousands of episodes, and a
+    fresh realpath walks every component of the path each time."""
+    return os.path.realpath(path)
+
+
+def _within(real: str, real_root: str) -> bool:
+    return real == real_root or real.startswith(real_root.rstrip(os.sep) + os.sep)
+
+
+def _outside(path: str | Path, real: str, real_root: str) -> InputFileError:
+    return InputFileError(path, f"resolves to {real}, outside --input {real_root}; data files and their symlinks "
+                                "must stay inside the input folder (copy the file in instead)")
+
+
 def inside(root: Path, path: Path) -> Path:
     """`path` with symlinks resolved, refused when that lies outside `root`."""
-    real_root = Path(os.path.realpath(root))
-    real = Path(os.path.realpath(path))
-    if real != real_root and not real.is_relative_to(real_root):
-        raise InputFileError(path, f"resolves to {real}, outside --input {real_root}; data files and their symlinks "
-                                   "must stay inside the input folder (copy the file in instead)")
+    real_root, real = _realpath(os.fspath(root)), os.path.realpath(path)
+    if not _within(real, real_root):
+        raise _outside(path, real, real_root)
+    return Path(real)
+
+
+def _resolved_inside(root: Path, path: Path) -> str:
+    """`inside`, resolving only the (cached) parent folder when `path` itself is not a symlink."""
+    p = os.fspath(path)
+    try:
+        is_link = stat.S_ISLNK(os.lstat(p).st_mode)
+    except OSError:
+        is_link = True  # let the full resolution and the stat below report it
+    real_root = _realpath(os.fspath(root))
+    if is_link:
+        real = os.path.realpath(p)
+    else:
+        head, tail = os.path.split(p)
+        real = os.path.join(_realpath(head or "."), tail)
+    if not _within(real, real_root):
+        raise _outside(path, real, real_root)
     return real
 
 
-def regular_file(path: Path, root: Path | None = None) -> Path:
+def regular_file(path: Path, root: Path | None = None) -> str:
     """Check that `path` exists, is a regular file and (given `root`) lies inside it, without
     opening it (opening a FIFO blocks). Returns the resolved path."""
-    real = inside(root, path) if root is not None else Path(path)
+    real = _resolved_inside(root, path) if root is not None else os.fspath(path)
     try:
         st = os.stat(real)
     except FileNotFoundError:
@@ -113,13 +147,16 @@ def parse_json(text: str, where: str | Path, max_depth: int = MAX_JSON_DEPTH) ->
 
 
 def _check_depth(value: Any, where: str | Path, max_depth: int) -> None:
-    stack = [(value, 1)]
-    while stack:
-        v, depth = stack.pop()
-        if isinstance(v, (dict, list)):
-            if depth > max_depth:
-                raise InputFileError(where, f"JSON nested deeper than {max_depth} levels")
-            stack.extend((c, depth + 1) for c in (v.values() if isinstance(v, dict) else v))
+    """Level by level, without recursion (the check must not be what overflows the stack)."""
+    level = [value] if isinstance(value, (dict, list)) else []
+    depth = 1
+    while level:
+        if depth > max_depth:
+            raise InputFileError(where, f"JSON nested deeper than {max_depth} levels")
+        nxt: list[Any] = []
+        for v in level:
+            nxt.extend(c for c in (v.values() if isinstance(v, dict) else v) if isinstance(c, (dict, list)))
+        level, depth = nxt, depth + 1
 
 
 def load_json(path: Path, root: Path | None = None, expect: type = dict, max_bytes: int = MAX_JSON_BYTES) -> Any:
@@ -158,16 +195,19 @@ def field(obj: dict[str, Any], key: str, expect: type | tuple[type, ...], where:
     return value
 
 
+_DRIVE = re.compile(r"^[A-Za-z]:")
+
+
 def relative_entry(root: Path, name: Any, where: str | Path) -> Path:
-    """The file a manifest entry names, which must be a relative path that stays inside `root`."""
+    """The file a manifest entry names, which must be a relative path that stays inside `root`
+    (POSIX or Windows spelling: an entry written on either must not escape on either)."""
     if not isinstance(name, str) or not name.strip():
         raise InputFileError(where, f"entry {name!r} is not a file name")
     if "\x00" in name:
         raise InputFileError(where, f"entry {name!r} holds a NUL byte")
-    posix, windows = PurePosixPath(name), PureWindowsPath(name)
-    if posix.is_absolute() or windows.is_absolute() or windows.drive:
+    if name.startswith(("/", "\\")) or _DRIVE.match(name):
         raise InputFileError(where, f"names the absolute path {name}; entries must be relative to the input folder")
-    if ".." in posix.parts or ".." in windows.parts:
+    if ".." in re.split(r"[\\/]", name):
         raise InputFileError(where, f"names {name}, which climbs out of the input folder with '..'; "
                                     "entries must be relative paths inside it")
-    return Path(root) / posix
+    return Path(root) / name

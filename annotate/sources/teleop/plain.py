@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import csv
 import hashlib
+import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -146,7 +147,7 @@ def read_episodes_file(root: Path) -> tuple[list[PlainEpisode], list[dict[str, s
             found = "no task" if task is None else f"a task that is not a string ({task!r:.60})"
             rejects.append({"episode": key, "file": str(path), "reason": f"record {n} has {found} (expected one of {TASK_KEYS})"})
             continue
-        if Path(rel).suffix.lower() not in SUFFIXES:
+        if os.path.splitext(rel)[1].lower() not in SUFFIXES:
             rejects.append({"episode": key, "file": str(root / rel), "reason": f"not a CSV or Parquet file ({', '.join(SUFFIXES)})"})
             continue
         video = rec.get("video")
