@@ -5,7 +5,8 @@ console script `annotate` starts fast and a source's heavy imports load only whe
 
 Exit status: 0 every episode was annotated (or the dataset is valid); 3 some episodes were
 rejected (listed in the summary and in meta/manifest.json); 2 a usage error (bad option,
-unusable --input or --out; nothing was written); 1 validate found problems.
+unusable --input or --out; nothing was written); 1 validate found problems, or the disk filled
+mid-run (the staged episodes are kept for the rerun); 130 interrupted by Ctrl-C.
 """
 
 from __future__ import annotations
