@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from annotate import safe_io
 from annotate.episode import EpisodeError, check_finite
 from annotate.safe_pickle import ForbiddenPickleError, load_restricted
 from annotate.video import write_mp4
@@ -136,15 +137,11 @@ def fingerprint(folder: Path) -> str:
 
 
 def read_json(path: Path) -> dict[str, Any]:
-    if not path.exists():
-        raise EpisodeError(path, "missing file")
+    """A JSON object file, through the bounded, UTF-8, depth-limited loader (never a FIFO)."""
     try:
-        value = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise EpisodeError(path, f"invalid JSON ({exc})") from None
-    if not isinstance(value, dict):
-        raise EpisodeError(path, f"expected a JSON object, found {type(value).__name__}")
-    return value
+        return safe_io.load_json(path)
+    except safe_io.InputFileError as exc:
+        raise EpisodeError(exc.file, exc.reason) from None
 
 
 def _load_npy(folder: Path, rel: str) -> np.ndarray:
@@ -169,6 +166,14 @@ def _expect_rows(folder: Path, rel: str, arr: np.ndarray, rows: int, cols: int |
 def _flat(arr: np.ndarray) -> np.ndarray:
     """(N, 1) -> (N,): some recorders keep a trailing singleton axis on per-step flags."""
     return arr.reshape(-1) if arr.ndim == 2 and arr.shape[1] == 1 else arr
+
+
+def _flags(folder: Path, rel: str, arr: np.ndarray) -> np.ndarray:
+    """A per-step flag array as bool: stored as bool or as 0 / 1 numbers, nothing else (strings
+    such as "False" would all read as true)."""
+    if arr.dtype.kind not in "biuf" or (arr.dtype.kind != "b" and not np.isin(arr, (0, 1)).all()):
+        raise EpisodeError(folder / rel, f"holds {arr.dtype} values, expected booleans (or 0 / 1)")
+    return arr.astype(bool)
 
 
 def read_episode(folder: str | Path) -> NativeEpisode:
@@ -198,8 +203,9 @@ def read_episode(folder: str | Path) -> NativeEpisode:
     ep_info = read_json(folder / EP_INFO)
     trace = read_trace(folder / TRACE, t)
     return NativeEpisode(
-        actions=actions, ee_pose=ee_pose, vacuum_on=vacuum_on.astype(bool), vacuum_grasping=grasping.astype(bool),
-        vacuum_ready=ready.astype(bool), success=success.astype(bool), trace=trace,
+        actions=actions, ee_pose=ee_pose, vacuum_on=_flags(folder, VACUUM_ON, vacuum_on),
+        vacuum_grasping=_flags(folder, VACUUM_GRASPING, grasping), vacuum_ready=_flags(folder, VACUUM_READY, ready),
+        success=_flags(folder, SUCCESS, success), trace=trace,
         info=info, ep_info=ep_info,
     )
 

@@ -36,6 +36,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import pyarrow as pa
 
+from annotate import safe_io
 from annotate.episode import AnnotatedEpisode, EpisodeError, EpisodeRef, check_finite
 from annotate.motion import MotionThresholds
 from annotate.schema import IMAGE_TYPE, frame_schema
@@ -233,7 +234,7 @@ def open_input(root: Path) -> tuple[InputLayout, list[EpisodeRef], list[dict[str
     layout = lerobot.open_layout(root, kind)
     refs = [EpisodeRef(NAME, lerobot.episode_key(ep.index), ep.data_file, "teleop", 2, lerobot.signature(ep))
             for ep in lerobot.episodes(layout)]
-    return layout, refs, []
+    return layout, refs, lerobot.listing_rejects(layout)
 
 
 def _is_dataset(folder: Path) -> bool:
@@ -316,6 +317,23 @@ def _poses(loaded: _Loaded, options: TeleopOptions) -> tuple[np.ndarray, np.ndar
     return t, pos, rpy, grip
 
 
+# Readings may overshoot the declared open / closed values by this share of the range (sensor
+# noise); further out the declared range is wrong and grasp / release would be found in the
+# wrong places, so the episode is rejected rather than clipped.
+GRIPPER_SLACK = 0.05
+
+
+def _check_gripper_range(grip: np.ndarray, file: Path, options: TeleopOptions) -> None:
+    lo, hi = sorted((options.gripper_open_value, options.gripper_closed_value))
+    slack = GRIPPER_SLACK * (hi - lo)
+    bad = np.flatnonzero((grip < lo - slack) | (grip > hi + slack))
+    if bad.size:
+        row = int(bad[0])
+        raise EpisodeError(file, f"gripper column {options.columns.gripper[0]}: {bad.size} readings outside the declared range "
+                                 f"[{lo:g}, {hi:g}] (first {grip[row]:g} at row {row}); pass the gripper's real "
+                                 "--gripper-open-value and --gripper-closed-value")
+
+
 def annotate_episode(ref: EpisodeRef, options: TeleopOptions) -> AnnotatedEpisode:
     layout = options.layout
     loaded = _load(ref, layout)
@@ -327,6 +345,7 @@ def annotate_episode(ref: EpisodeRef, options: TeleopOptions) -> AnnotatedEpisod
     except InstructionError as exc:
         raise EpisodeError(file, str(exc)) from None
     t, pos, rpy, grip = _poses(loaded, options)
+    _check_gripper_range(grip, file, options)
     try:
         res = resample(t, options.fps_out, options.fps_in, options.max_gap_s)
     except TimestampError as exc:
@@ -456,6 +475,11 @@ def _camera_frames(loaded: _Loaded, options: TeleopOptions, cam: Camera, kept: n
         raise EpisodeError(loaded.file, "no timestamp column to find the video frames by")
     ts = loaded.table.column("timestamp").to_numpy().astype(np.float64)[kept]
     path, times = lerobot.episode_video_times(ep, cam.key, ts)
+    if safe_io.exists(path):
+        try:
+            safe_io.regular_file(path, options.layout.root)
+        except safe_io.InputFileError as exc:
+            raise EpisodeError(exc.file, f"video {exc.reason}") from None
     fps = options.layout.fps or 30.0
     return video_frames_at(path, times, size, tolerance_s=0.5 / fps + 1e-4)
 
