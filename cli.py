@@ -20,6 +20,7 @@ from annotate.commands.clevrskills import clevrskills_app
 from annotate.commands.teleop import teleop_app
 from annotate.commands.hyt import hyt_app
 from annotate.commands.libero import libero_app
+from annotate.commands.report import REPORT_EPILOG, report
 from annotate.commands.validate import validate
 from annotate.commands.view import VIEW_EPILOG, view
 
@@ -38,6 +39,7 @@ app = typer.Typer(
         "  annotate teleop --input /data/xarm_teleop --keyframe-cm 3 --out runs/teleop\n\n"
         "  annotate validate runs/cs3000\n\n"
         "  annotate view runs/cs3000 --episode 12\n\n"
+        "  annotate report runs/cs3000                # -> runs/cs3000.report.html\n\n"
         "  annotate hyt preview runs/cs3000 -n 8\n\n"
         "Exit status: 0 all annotated / valid, 3 some episodes rejected, 2 usage error, 1 invalid dataset."
     ),
@@ -49,6 +51,7 @@ app.add_typer(hyt_app, name="hyt")
 app.add_typer(libero_app, name="libero")
 app.command(epilog="Example:\n\n  annotate validate runs/cs3000")(validate)
 app.command(epilog=VIEW_EPILOG)(view)
+app.command(epilog=REPORT_EPILOG)(report)
 
 
 @app.callback(invoke_without_command=True)

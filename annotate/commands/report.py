@@ -1,0 +1,58 @@
+"""`annotate report DIR`: a self-contained HTML page that says whether the labels are right."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from annotate.commands.common import console, fail
+
+REPORT_EPILOG = (
+    "Examples:\n\n"
+    "  annotate report runs/cs3000                      # -> runs/cs3000.report.html\n\n"
+    "  annotate report runs/cs3000 --episodes 40 --out cs3000.html\n\n"
+    "  annotate report runs/libero --truth demos/       # score against libero generate's phases.json\n\n"
+    "The page embeds every plot and fetches nothing: open it from disk in any browser."
+)
+
+
+def report(
+    dataset: Annotated[Path, typer.Argument(help="A dataset folder written by annotate (e.g. runs/cs3000).", show_default=False)],
+    out: Annotated[Optional[Path], typer.Option("--out", "-o", help="The HTML file to write. Default: DATASET.report.html beside the dataset.")] = None,
+    truth: Annotated[Optional[Path], typer.Option(help="Ground truth: a LIBERO phases.json (or a folder of them), a teleop "
+                                                       "ground_truth.json, a ClevrSkills demo folder. Default: what the "
+                                                       "generators wrote beside the input named in meta/manifest.json.")] = None,
+    episodes: Annotated[Optional[int], typer.Option(help="Draw at most N episodes (flagged ones first, then evenly spaced). "
+                                                         "Default: all.", min=1)] = None,
+    tokenizer: Annotated[Optional[Path], typer.Option(help="A local Hugging Face tokenizer folder (e.g. PaliGemma's) to count "
+                                                           "thought tokens with. Default: word pieces, stated on the page.")] = None,
+) -> None:
+    """Write an HTML report of a dataset's labels: flags on episodes that look wrong, distributions,
+    scores against ground truth, and per-episode plots with camera frames."""
+    try:
+        import matplotlib  # noqa: F401  (the report extra)
+    except ImportError:
+        fail("matplotlib is not installed; install the report extra: pip install 'hyt-annotate[report]'")
+    from annotate.report.build import default_out, write_report
+    from annotate.report.tokens import TokenizerError
+    from annotate.report.truth import TruthError
+    from annotate.viz.dataset import ViewError
+
+    if out is not None and out.suffix.lower() not in (".html", ".htm"):
+        fail(f"--out {out}: give a file name ending in .html")
+    if truth is not None and not truth.exists():
+        fail(f"--truth {truth} does not exist; give a phases.json, a ground_truth.json or a demo folder")
+    target = out or default_out(dataset)
+    if target.exists() and not target.is_file():
+        fail(f"--out {target} exists and is not a file; choose another --out")
+    try:
+        result = write_report(dataset, out, truth, episodes, tokenizer)
+    except (ViewError, TokenizerError, TruthError) as exc:
+        fail(str(exc))
+        raise  # unreachable
+    flagged = len({f.episode for f in result.flags})
+    console.print(f"[green]wrote[/] {result.path} ({result.bytes / 1e6:.1f} MB, {result.episodes} episodes, "
+                  f"{result.drawn} drawn, {flagged} flagged, {result.scored} scored against truth, {result.seconds:.1f} s)")
+    typer.echo(str(result.path))
