@@ -24,8 +24,8 @@ def report(
     truth: Annotated[Optional[Path], typer.Option(help="Ground truth: a LIBERO phases.json (or a folder of them), a teleop "
                                                        "ground_truth.json, a ClevrSkills demo folder. Default: what the "
                                                        "generators wrote beside the input named in meta/manifest.json.")] = None,
-    episodes: Annotated[Optional[int], typer.Option(help="Draw at most N episodes (flagged ones first, then evenly spaced). "
-                                                         "Default: all.", min=1)] = None,
+    episodes: Annotated[int, typer.Option(help="Draw at most N episodes (flagged ones first, then evenly spaced); "
+                                               "every episode is still checked and counted. 0 = all.", min=0)] = 100,
     tokenizer: Annotated[Optional[Path], typer.Option(help="A local Hugging Face tokenizer folder (e.g. PaliGemma's) to count "
                                                            "thought tokens with. Default: word pieces, stated on the page.")] = None,
 ) -> None:
@@ -48,7 +48,7 @@ def report(
     if target.exists() and not target.is_file():
         fail(f"--out {target} exists and is not a file; choose another --out")
     try:
-        result = write_report(dataset, out, truth, episodes, tokenizer)
+        result = write_report(dataset, out, truth, episodes or None, tokenizer)
     except (ViewError, TokenizerError, TruthError) as exc:
         fail(str(exc))
         raise  # unreachable

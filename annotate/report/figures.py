@@ -32,7 +32,7 @@ plt.rcParams.update({"font.size": 9, "axes.titlesize": 10, "figure.autolayout": 
 
 def png_uri(fig: Any) -> str:
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=DPI, bbox_inches="tight", metadata={"Software": None})
+    fig.savefig(buf, format="png", dpi=DPI, metadata={"Software": None})
     plt.close(fig)
     return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode()
 
@@ -64,7 +64,7 @@ def dataset_figures(episodes: Sequence[Episode], tokens: Sequence[int], meta: di
                 no_word += 1
             words.update(x for x in w if x in MOTION_WORDS or x in ("open", "close"))
 
-    fig, axes = plt.subplots(1, 3, figsize=(13, 3.2))
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.2), layout="constrained")
     axes[0].hist(counts, bins=np.arange(min(counts, default=0), max(counts, default=0) + 2) - 0.5, color=PALETTE[0])
     axes[0].set(title="subtasks per episode", xlabel="subtasks", ylabel="episodes")
     kinds = _kinds(list(lengths))
@@ -89,7 +89,8 @@ def dataset_figures(episodes: Sequence[Episode], tokens: Sequence[int], meta: di
                  if ep.keyframe[t]]
     if keyframes:
         panels.append(("keyframe timing", keyframes))
-    fig, axes = plt.subplots(1, len(panels), figsize=(4.4 * len(panels), 3.2), squeeze=False)
+    fig, axes = plt.subplots(1, len(panels), figsize=(4.4 * len(panels), 3.2), squeeze=False,
+                             layout="constrained")
     for ax, (name, data) in zip(axes[0], panels):
         if name == "thought length":
             ax.hist(data, bins=30, color=PALETTE[2])
@@ -121,7 +122,8 @@ def dataset_figures(episodes: Sequence[Episode], tokens: Sequence[int], meta: di
 
 def truth_figure(scores: Scores) -> str:
     metrics = [m for m in scores.values if any(scores.values[m].values())]
-    fig, axes = plt.subplots(1, len(metrics), figsize=(4.6 * len(metrics), 3.3), squeeze=False)
+    fig, axes = plt.subplots(1, len(metrics), figsize=(4.6 * len(metrics), 3.3), squeeze=False,
+                             layout="constrained")
     for ax, key in zip(axes[0], metrics):
         m = METRICS[key]
         groups = {g: v for g, v in scores.values[key].items() if v}
@@ -141,7 +143,8 @@ def episode_figure(ep: Episode) -> str:
     """Top and side views of the path coloured by subtask, gripper signal and motion words over time."""
     segs = ep.segments()
     fig = plt.figure(figsize=(13, 4.6))
-    grid = fig.add_gridspec(2, 3, width_ratios=[1, 1, 1.6], height_ratios=[1, 1], hspace=0.45, wspace=0.3)
+    grid = fig.add_gridspec(2, 3, width_ratios=[1, 1, 1.6], height_ratios=[1, 1], hspace=0.45, wspace=0.3,
+                            left=0.05, right=0.99, top=0.93, bottom=0.1)
     top, side = fig.add_subplot(grid[:, 0]), fig.add_subplot(grid[:, 1])
     grip, words = fig.add_subplot(grid[0, 2]), fig.add_subplot(grid[1, 2])
     key_rows = [t for t in range(ep.length) if ep.keyframe[t]]
