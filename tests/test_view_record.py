@@ -268,9 +268,12 @@ def test_libero_like_boxes_gripper_pixel_and_plan(tmp_path: Path) -> None:
         labels, centers, halves = boxes.at("Boxes2D:labels"), boxes.at("Boxes2D:centers"), boxes.at("Boxes2D:half_sizes")
         for t, row in enumerate(rows):
             want = row["visible_objects"]
-            assert (labels[t] or []) == [b["name"] for b in want]
-            assert (centers[t] or []) == [[(b["bbox"][0] + b["bbox"][2]) / 2, (b["bbox"][1] + b["bbox"][3]) / 2] for b in want]
-            assert (halves[t] or []) == [[(b["bbox"][2] - b["bbox"][0]) / 2, (b["bbox"][3] - b["bbox"][1]) / 2] for b in want]
+            # names only on the objects the subtask is about; boxes cover their inclusive pixels
+            assert (labels[t] or []) == [b["name"] if b["name"] in row["subtask"] else "" for b in want]
+            assert (centers[t] or []) == [[(b["bbox"][0] + b["bbox"][2] + 1) / 2, (b["bbox"][1] + b["bbox"][3] + 1) / 2]
+                                          for b in want]
+            assert (halves[t] or []) == [[(b["bbox"][2] - b["bbox"][0] + 1) / 2, (b["bbox"][3] - b["bbox"][1] + 1) / 2]
+                                         for b in want]
 
         pixels = contents.entities[f"{root}/camera/gripper"].at("Points2D:positions")
         for t, row in enumerate(rows):

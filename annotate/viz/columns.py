@@ -26,7 +26,7 @@ class ViewColumns:
     """The columns of one dataset that each part of the view is drawn from."""
 
     images: tuple[str, ...]  # struct{bytes, path} columns; the first is the one boxes refer to
-    boxes: tuple[str, ...]  # list<struct{name, bbox[4]}> columns, pixels of images[0]
+    boxes: tuple[str, ...]  # boxes columns (list<struct{name, bbox[4]}> or its JSON string), pixels of images[0]
     gripper_pixel: str | None  # [u, v] pixels of images[0]
     ee_xyz: tuple[int, int, int] | None  # indices of x, y, z in observation.state
     gripper_scalars: tuple[tuple[str, int], ...]  # (state entry name, index) of gripper / suction state
@@ -34,6 +34,7 @@ class ViewColumns:
     texts: tuple[str, ...]  # string columns listed per frame in the labels document
     has_motion: bool  # a float[3] `motion` column: the displacement to the subtask's end
     has_timestamp: bool
+    points: str | None = None  # named world positions of objects (object_positions), in either storage form
 
     @property
     def camera(self) -> str | None:
@@ -43,7 +44,13 @@ class ViewColumns:
 def view_columns(dataset: ViewDataset) -> ViewColumns:
     schema = dataset.schema
     images = sorted((f.name for f in schema if is_image_type(f.type)), key=lambda n: (n != BASE_IMAGE, n))
-    boxes = tuple(f.name for f in schema if is_boxes_type(f.type)) if images else ()
+    from annotate.report.columns import box_column, point_column
+
+    listed = [f.name for f in schema if is_boxes_type(f.type)]
+    adapted = box_column(schema)
+    if adapted is not None and adapted not in listed:
+        listed.append(adapted)
+    boxes = tuple(listed) if images else ()
     pixel = schema.field(GRIPPER_PIXEL) if GRIPPER_PIXEL in schema.names else None
     gripper_pixel = GRIPPER_PIXEL if images and pixel is not None and _is_vector(pixel.type, 2) else None
 
@@ -60,13 +67,15 @@ def view_columns(dataset: ViewDataset) -> ViewColumns:
     gripper = tuple((n, i) for i, n in enumerate(names) if _about_gripper(n))
     gripper_columns = tuple(f.name for f in schema if _about_gripper(f.name) and _is_scalar(f.type))
 
-    texts = tuple(f.name for f in schema if pa.types.is_string(f.type) and f.name not in _OWN_PANEL_TEXT)
+    stored = set(listed) | {point_column(schema)}  # JSON-string boxes / positions are drawn, not listed
+    texts = tuple(f.name for f in schema if pa.types.is_string(f.type) and f.name not in _OWN_PANEL_TEXT
+                  and f.name not in stored)
     motion = schema.field("motion") if "motion" in schema.names else None
     return ViewColumns(
         images=tuple(images), boxes=boxes, gripper_pixel=gripper_pixel, ee_xyz=ee_xyz,
         gripper_scalars=gripper, gripper_columns=gripper_columns, texts=texts,
         has_motion=motion is not None and _is_vector(motion.type, 3),
-        has_timestamp="timestamp" in schema.names,
+        has_timestamp="timestamp" in schema.names, points=point_column(schema),
     )
 
 

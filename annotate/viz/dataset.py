@@ -39,6 +39,8 @@ class EpisodeMeta:
     task: str
     data_file: Path | None
     extra: dict[str, Any]  # hyt/* fields (source key, task group, success, ...)
+    state_min: tuple[float, ...] | None = None  # per-entry bounds of observation.state (meta/episodes stats)
+    state_max: tuple[float, ...] | None = None
 
 
 @dataclass
@@ -130,8 +132,20 @@ def _read_episode_meta(root: Path) -> dict[int, EpisodeMeta]:
             tasks = row.get("tasks") or []
             extra = {k.removeprefix("hyt/"): v for k, v in row.items() if k.startswith("hyt/")}
             episodes[index] = EpisodeMeta(index=index, length=int(row.get("length") or 0),
-                                          task=str(tasks[0]) if tasks else "", data_file=data_file, extra=extra)
+                                          task=str(tasks[0]) if tasks else "", data_file=data_file, extra=extra,
+                                          state_min=_bounds(row.get("stats/observation.state/min")),
+                                          state_max=_bounds(row.get("stats/observation.state/max")))
     return episodes
+
+
+def _bounds(value: Any) -> tuple[float, ...] | None:
+    if not isinstance(value, list) or not value:
+        return None
+    try:
+        out = tuple(float(v) for v in value)
+    except (TypeError, ValueError):
+        return None
+    return out if all(v == v and abs(v) < 1e6 for v in out) else None
 
 
 def _read_episode_rows(path: Path, index: int) -> pa.Table | None:

@@ -5,7 +5,11 @@ entity is both faster than a `log` per frame and exactly as many rows as the epi
 which is what the tests count. Entity paths, all under `episode/<index>/`:
 
     camera                  the base image (EncodedImage, the stored JPEG bytes as they are)
-    camera/<boxes column>   the VISIBLE OBJECTS boxes, labelled (when the dataset has them)
+    camera/<boxes column>   the VISIBLE OBJECTS boxes (when the dataset has them): names shown only for
+                            the objects the current subtask is about, so labels do not pile up at
+                            128 px; points and lines (degenerate boxes) are not drawn
+    world/axes              forward (+x), left (+y), up (+z) at the robot base: the frame the motion words are in
+    world/objects           named object positions (LIBERO's object_positions), per frame
     camera/gripper          the gripper pixel (when the dataset has it)
     camera_<name>           any further camera
     world/path              the end-effector path, one strip per subtask (static)
@@ -20,6 +24,7 @@ which is what the tests count. Entity paths, all under `episode/<index>/`:
 
 from __future__ import annotations
 
+import re
 import zlib
 from dataclasses import dataclass
 from typing import Any
@@ -28,6 +33,7 @@ import numpy as np
 import pyarrow as pa
 import rerun as rr
 
+from annotate.report.columns import frame_boxes, frame_points
 from annotate.viz.columns import ViewColumns
 from annotate.viz.dataset import EpisodeMeta
 
@@ -42,6 +48,9 @@ MOTION_COLOR = (255, 140, 0)
 # LIBERO crop or a 2 m workspace).
 EE_RADIUS, PATH_RADIUS, PIXEL_RADIUS = -6.0, -1.5, -5.0
 GRIPPER_PIXEL_COLOR = (255, 0, 255)
+AXES = (("forward (+x)", (1.0, 0.0, 0.0), (220, 50, 50)), ("left (+y)", (0.0, 1.0, 0.0), (50, 170, 50)),
+        ("up (+z)", (0.0, 0.0, 1.0), (60, 90, 230)))
+OBJECT_COLOR = (120, 120, 120)
 
 
 def episode_path(index: int) -> str:
@@ -105,6 +114,18 @@ def log_episode(rec: rr.RecordingStream, table: pa.Table, meta: EpisodeMeta, col
         ee = state[:, list(columns.ee_xyz)].astype(np.float32)
         rec.log(f"{root}/world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         strips = [ee[start:min(stop + 1, n)] for start, stop, _ in segments]
+        length = axes_length(ee)
+        rec.log(f"{root}/world/axes", rr.Arrows3D(origins=np.zeros((3, 3)), vectors=[np.array(v) * length for _, v, _ in AXES],
+                                                 colors=[c for _, _, c in AXES], labels=[n for n, _, _ in AXES],
+                                                 show_labels=True), static=True)
+        logged.append(f"{root}/world/axes")
+        if columns.points is not None:
+            frames_points = [frame_points(v) for v in table.column(columns.points).to_pylist()]
+            send("world/objects", rr.Points3D.columns(
+                positions=np.array([p.xyz for ps in frames_points for p in ps], dtype=np.float32).reshape(-1, 3),
+                labels=[p.name for ps in frames_points for p in ps],
+                colors=[_name_color(p.name) for ps in frames_points for p in ps],
+                radii=[EE_RADIUS] * sum(len(ps) for ps in frames_points)).partition([len(ps) for ps in frames_points]))
         rec.log(f"{root}/world/path", rr.LineStrips3D(strips, colors=[_color(k) for k in range(len(strips))],
                                                       radii=PATH_RADIUS), static=True)
         logged.append(f"{root}/world/path")
@@ -135,8 +156,11 @@ def log_episode(rec: rr.RecordingStream, table: pa.Table, meta: EpisodeMeta, col
         send(path, rr.EncodedImage.columns(blob=[blobs[t] for t in rows],
                                            media_type=[_media_type(blobs[t]) for t in rows]), rows)
     if columns.camera is not None:
+        subtasks = table.column("subtask").to_pylist()
+        nearest = table.column("nearest_object").to_pylist() if "nearest_object" in table.column_names else [None] * n
         for name in columns.boxes:
-            send(f"camera/{rr.escape_entity_path_part(name)}", _boxes_columns(table.column(name).to_pylist()))
+            send(f"camera/{rr.escape_entity_path_part(name)}",
+                 _boxes_columns(table.column(name).to_pylist(), subtasks, nearest))
         if columns.gripper_pixel is not None:
             pixel, valid = _vectors(table, columns.gripper_pixel)
             rows = np.flatnonzero(valid)
@@ -194,17 +218,33 @@ def _escape_md(text: str) -> str:
     return "".join("\\" + c if c in "\\`*_[]<>#|" else c for c in text)
 
 
-def _boxes_columns(rows: list[list[dict[str, Any]] | None]) -> Any:
+def axes_length(ee: np.ndarray) -> float:
+    """World axes long enough to read next to the path, whatever the workspace's scale."""
+    extent = float(np.ptp(np.vstack([ee, np.zeros((1, 3))]), axis=0).max()) if len(ee) else 0.0
+    return max(0.05, 0.3 * extent)
+
+
+def of_interest(object_name: str, subtask: str | None, nearest: str | None) -> bool:
+    """An object the current subtask is about: named in its text ("akita_black_bowl_1" is the
+    "akita black bowl") or the one nearest the gripper."""
+    if nearest and object_name == nearest:
+        return True
+    words = re.sub(r"_\d+$", "", object_name).replace("_", " ").strip().lower()
+    return bool(words) and words in (subtask or "").lower()
+
+
+def _boxes_columns(rows: list[Any], subtasks: list[str | None], nearest: list[str | None]) -> Any:
+    """Inclusive pixel boxes drawn over the pixels they cover ([x1, x2 + 1)); degenerate ones
+    (a point or a line, what a renderer draws with zero area) are left out."""
     centers, halves, labels, colors, counts = [], [], [], [], []
-    for boxes in rows:
-        boxes = [b for b in boxes or [] if b and b.get("bbox") is not None]
+    for t, value in enumerate(rows):
+        boxes = [b for b in frame_boxes(value) if not b.degenerate]
         counts.append(len(boxes))
         for box in boxes:
-            x1, y1, x2, y2 = (float(v) for v in box["bbox"])
-            centers.append(((x1 + x2) / 2, (y1 + y2) / 2))
-            halves.append((abs(x2 - x1) / 2, abs(y2 - y1) / 2))
-            labels.append(box.get("name") or "")
-            colors.append(_name_color(box.get("name") or ""))
+            centers.append(((box.x1 + box.x2 + 1) / 2, (box.y1 + box.y2 + 1) / 2))
+            halves.append(((box.x2 - box.x1 + 1) / 2, (box.y2 - box.y1 + 1) / 2))
+            labels.append(box.name if of_interest(box.name, subtasks[t], nearest[t]) else "")
+            colors.append(_name_color(box.name))
     return rr.Boxes2D.columns(centers=np.array(centers, dtype=np.float32).reshape(-1, 2),
                               half_sizes=np.array(halves, dtype=np.float32).reshape(-1, 2),
                               labels=labels, colors=colors, show_labels=[True] * len(labels)).partition(counts)

@@ -29,7 +29,7 @@ class ViewPlan:
 
     @property
     def blueprint(self) -> rrb.Blueprint:
-        return view_blueprint(self.indices, self.columns)
+        return view_blueprint(self.indices, self.columns, self.dataset.episodes)
 
     @property
     def recording_name(self) -> str:
