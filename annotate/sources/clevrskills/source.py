@@ -18,6 +18,7 @@ import numpy as np
 from annotate.episode import AnnotatedEpisode, EpisodeError, EpisodeRef
 from annotate.motion import MotionThresholds
 from annotate.sources.clevrskills import native
+from annotate.sources.clevrskills.objects import object_columns, video_size
 from annotate.sources.clevrskills.oracle import oracle_segments, resolve_placeholders
 from annotate.thoughts import render, step_labels, task_prompt
 from annotate.video import decode_frames, jpeg_bytes
@@ -132,6 +133,8 @@ def annotate_episode(ref: EpisodeRef, options: ClevrSkillsOptions) -> AnnotatedE
     }
     if options.images == "jpeg":
         columns["observation.images.base"] = _base_frames(folder, t, options.image_size)
+    columns.update(object_columns(folder, ep.info, t, video_size(folder / native.BASE_VIDEO),
+                                  options.image_size if options.images == "jpeg" else None))
     episode = {
         "source_key": ref.key,
         "task_group": ref.group,
@@ -164,13 +167,21 @@ def _base_frames(folder: Path, num_steps: int, size: int) -> list[bytes]:
 
 def source_spec(options: ClevrSkillsOptions) -> "SourceSpec":
     """How the pipeline runs this source with these options."""
-    from annotate.pipeline import SourceSpec
+    import pyarrow as pa
 
+    from annotate.pipeline import SourceSpec
+    from annotate.schema import BOXES_TYPE, POINTS_TYPE
+
+    # Optional helpers for inspecting labels (viewer, report): the objects' world positions and,
+    # with images, their projected mesh boxes in the stored frame (empty where a demo lacks them).
+    extra = [pa.field("object_positions", POINTS_TYPE)]
+    if options.images == "jpeg":
+        extra.append(pa.field("visible_objects", BOXES_TYPE))
     return SourceSpec(
         name=NAME, fps=FPS, robot_type=ROBOT_TYPE,
         dims={"state_dim": len(STATE_NAMES), "action_dim": len(ACTION_NAMES)},
         feature_names={"observation.state": STATE_NAMES, "action": ACTION_NAMES, "motion": ["dx", "dy", "dz"]},
         episode_fields=EPISODE_FIELDS, annotate=annotate_episode, options=options,
         options_dict=options.as_dict(), with_images=options.images == "jpeg",
-        image_size=options.image_size if options.images == "jpeg" else None,
+        image_size=options.image_size if options.images == "jpeg" else None, extra_fields=tuple(extra),
     )
