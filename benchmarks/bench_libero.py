@@ -27,18 +27,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from annotate.report.truth import iou  # noqa: E402  (the report scores with the same function)
 from annotate.resources import resource_dir  # noqa: E402
 from annotate.sources.libero import hdf5, source, tasks  # noqa: E402
 from annotate.sources.libero.orientation import Orientation, orient_boxes  # noqa: E402
-
-
-def iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """IoU of inclusive pixel boxes (..., 4)."""
-    ix = np.clip(np.minimum(a[..., 2], b[..., 2]) - np.maximum(a[..., 0], b[..., 0]) + 1, 0, None)
-    iy = np.clip(np.minimum(a[..., 3], b[..., 3]) - np.maximum(a[..., 1], b[..., 1]) + 1, 0, None)
-    inter = ix * iy
-    area = lambda x: (x[..., 2] - x[..., 0] + 1) * (x[..., 3] - x[..., 1] + 1)  # noqa: E731
-    return inter / (area(a) + area(b) - inter)
 
 
 def demos_with_truth(root: Path) -> list[tuple[Path, str, dict]]:

@@ -1,8 +1,11 @@
 #!/usr/bin/env bash
 # Set everything up (scripts/setup.sh), annotate the bundled ClevrSkills samples into
-# ./annotations/clevrskills, and validate the dataset it wrote.
+# ./annotations/clevrskills, validate the dataset it wrote, and write its label report
+# (./annotations/clevrskills.report.html; open it in a browser).
 set -euo pipefail
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 "$repo/scripts/setup.sh"
 "$repo/.venv/bin/annotate" clevrskills --overwrite
 "$repo/.venv/bin/annotate" validate annotations/clevrskills
+report="$("$repo/.venv/bin/annotate" report annotations/clevrskills)"
+echo "label report: $report"
