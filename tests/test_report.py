@@ -59,7 +59,10 @@ def test_clevrskills_report_scores_against_the_trace(clevr: Path, tmp_path: Path
     for i in range(6):
         assert f'id="episode-{i}"' in page
     labels = load_labels(clevr)
-    assert labels.box_column is None  # ClevrSkills carries no boxes: the strip shows frames only
+    assert labels.box_column == "visible_objects" and labels.point_column == "object_positions"
+    assert "box coverage" in page or "Thoughts, plans, boxes" in page
+    ep = labels.episode(0)
+    assert ep.boxes is not None and any(ep.boxes) and ep.points is not None and len(ep.points[0]) >= 2
 
 
 def test_teleop_report_scores_keyframes(teleop: Path, tmp_path: Path) -> None:
@@ -68,6 +71,9 @@ def test_teleop_report_scores_keyframes(teleop: Path, tmp_path: Path) -> None:
     assert result.scored == 3 and "keyframe time error" in page
     assert "keyframes over the episode" not in page or "<img" in page
     assert "ground_truth.json" in page
+    again = write_report(teleop, tmp_path / "t2.html")
+    assert again.path.read_bytes() == result.path.read_bytes()  # same dataset, same page bytes
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temporary file left
 
 
 def test_report_of_a_run_with_rejects(tmp_path: Path) -> None:
@@ -189,3 +195,17 @@ def test_report_renders_in_headless_chromium_from_disk(clevr: Path, teleop: Path
             assert outside == [], outside
         finally:
             browser.close()
+
+
+@pytest.mark.sim
+@pytest.mark.slow
+def test_libero_report_scores_against_phases(tmp_path: Path) -> None:
+    out = tmp_path / "libero"
+    code, output = run_cli("libero", "--out", str(out), "--quiet", "--workers", "1")
+    assert code == 0, output
+    result = write_report(out, tmp_path / "l.html")
+    page = result.path.read_text()
+    assert result.scored == 1
+    for metric in ("subtask start error", "box IoU", "gripper pixel error"):
+        assert metric in page
+    assert all(f.check in ("zero-area-box", "pixel-outside") for f in result.flags), result.flags
