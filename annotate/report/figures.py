@@ -102,7 +102,7 @@ def dataset_figures(episodes: Sequence[Episode], tokens: Sequence[int], meta: di
         elif name == "box size":
             names = sorted(data)[:20]
             ax.boxplot([np.sqrt(np.maximum(data[n], 0)) for n in names], tick_labels=[n[:14] for n in names],
-                       vert=False, flierprops={"markeredgecolor": PALETTE[3]})
+                       orientation="horizontal", flierprops={"markeredgecolor": PALETTE[3]})
             ax.set(title="box size (sqrt of pixels); red = outliers")
         elif name == "keyframe timing":
             by: dict[str, list[float]] = {}
