@@ -116,7 +116,10 @@ def _damage(dataset: Path) -> None:
         state = list(r["observation.state"])
         state[8] = 0.0
         r["observation.state"] = state
-    pq.write_table(pa.Table.from_pylist(rows, schema=table.schema), path)
+    # one row group per episode, as the writer makes them (the readers refuse anything else)
+    with pq.ParquetWriter(path, table.schema) as writer:
+        for ep in sorted(by_ep):
+            writer.write_table(pa.Table.from_pylist(by_ep[ep], schema=table.schema), row_group_size=len(by_ep[ep]))
 
 
 def test_flags_fire_on_a_damaged_dataset(clevr: Path, tmp_path: Path) -> None:
