@@ -62,6 +62,8 @@ class SourceSpec:
     extra_fields: tuple[pa.Field, ...] = ()
     # (height, width, channels) of pass-through image columns that are not --image-size squares.
     image_shapes: dict[str, tuple[int, int, int]] = field(default_factory=dict)
+    # Episode fields whose values the manifest counts over the annotated episodes ("episode_counts").
+    counted_fields: tuple[str, ...] = ()
 
     def schema(self) -> pa.Schema:
         return frame_schema().arrow_schema(self.name, self.dims, self.with_images, self.extra_fields)
@@ -239,6 +241,8 @@ def run(
             "counts": {"listed": listed, "selected": len(selected), "annotated": len(ok),
                        "rejected": len(rejects), "frames": frames},
             "rejects": rejects,
+            **({"episode_counts": _episode_counts(staging, [s["key"] for s in ok], spec.counted_fields)}
+               if spec.counted_fields else {}),
             "source_fingerprints": {s["key"]: s["source_fingerprint"] for s in ok},
             "run": {"workers": workers, "started": staging.run().get("started"), "finished": _now(),
                     "resumed_episodes": resumed, "annotated_this_run": done_now,
@@ -290,6 +294,18 @@ def _map(spec: SourceSpec, schema: pa.Schema, out: Path, pending: list[EpisodeRe
                     nxt = next(queue, None)
                     if nxt is not None:
                         inflight.add(pool.submit(_work, nxt, spec, schema, out))
+
+
+def _episode_counts(staging: Staging, keys: list[str], fields: tuple[str, ...]) -> dict[str, dict[str, int]]:
+    """How many annotated episodes hold each value of each counted field (read from the staged
+    sidecars, so a resumed run counts the episodes an earlier run annotated too)."""
+    counts: dict[str, dict[str, int]] = {f: {} for f in fields}
+    for key in keys:
+        episode = staging.sidecar(key)["episode"]
+        for f in fields:
+            value = str(episode.get(f))
+            counts[f][value] = counts[f].get(value, 0) + 1
+    return {f: dict(sorted(c.items())) for f, c in counts.items()}
 
 
 def _summary_of(sidecar: dict[str, Any]) -> dict[str, Any]:

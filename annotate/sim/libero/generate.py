@@ -1,15 +1,23 @@
 """Scripted LIBERO demos written as LIBERO demo files, with their phases as ground truth.
 
 For each requested demo the task's i-th benchmark initial state is loaded, the scene settles
-for a few no-op steps (not recorded, like the steps LIBERO's release drops), and the waypoint
-policy runs while every step is recorded exactly as LIBERO records it: the flattened state
-before the action, the action, proprioception, and both cameras in the raw (stored) frame.
+for a few no-op steps (not recorded), and the waypoint policy runs while every step is recorded
+in the layout of the variant asked for, so that the annotation is tested on the layouts found in
+the wild:
+
+- original: as LIBERO's `scripts/create_dataset.py` made the released files. `states[t]` is the
+  flattened state BEFORE action t, but every `obs/*` entry (frames, ee_pos, ee_ori, gripper and
+  joint states) and `robot_states` is what the simulator shows right after `env.step(action t)`,
+  and the first `CAP_INDEX` = 5 steps are dropped; `init_state` is the first kept state.
+- openvla: as OpenVLA's regeneration: the observation before each action, no-op steps removed.
+
 Only demos that end in the task's success predicate are kept.
 
 Beside `<task>_demo.hdf5` goes `<task>_demo.phases.json`: per demo, the scripted phases and
-the subtasks they belong to (step indices in the file's own steps, after any no-op removal),
-and the simulator truth at generation time (the segmentation boxes of the live scene and the
-gripper pixel by robosuite's own projection), against which annotation quality is scored.
+the subtasks they belong to (step indices in the file's own steps, after the dropped steps),
+and the simulator truth of every stored frame, recorded live at the instant the frame was
+rendered (the segmentation boxes of the live scene and the gripper pixel by robosuite's own
+projection), against which annotation quality is scored.
 """
 
 from __future__ import annotations
@@ -30,10 +38,12 @@ from annotate.sim.libero.rotations import quaternion_xyzw, rotation_vector
 from annotate.sim.libero.render import Renderer
 from annotate.sim.libero.scene import AGENTVIEW, WRIST, LiberoScene, scene_for
 from annotate.sources.libero import hdf5
+from annotate.sources.libero.alignment import OBS_AFTER_ACTION, OBS_BEFORE_ACTION
 from annotate.sources.libero.bddl import parse_task
 
 PHASES_FORMAT = "hyt-annotate/libero-scripted-phases/1"
 SETTLE_STEPS = 10
+CAP_INDEX = 5  # leading steps LIBERO's create_dataset.py drops ("the force sensor is not stable")
 
 
 @dataclass(frozen=True)
@@ -117,20 +127,17 @@ def rollout_demo(scene: LiberoScene, init_state: np.ndarray, size: int, variant:
     rec: dict[str, list[Any]] = {k: [] for k in ("actions", "states", "ee_pos", "ee_ori", "grip", "joints", "quat",
                                                  "agent", "wrist", "boxes", "visible", "pixel")}
     joint_adr = [scene.model.jnt_qposadr[scene.sim.model.joint_name2id(f"robot0_joint{i}")] for i in range(1, 8)]
-    start_state = scene.flat_state()
 
-    def record(action: np.ndarray) -> None:
+    def observe(skip: bool) -> None:
+        """What LIBERO's obs holds now: proprioception, both cameras, and the truth of the frame."""
         rot = np.array(scene.data.site_xmat[scene.grip_site]).reshape(3, 3)
         ee = scene.ee_pos()
-        dropped = variant == hdf5.OPENVLA and _is_noop(action, rec["actions"][-1] if rec["actions"] else None)
-        rec["actions"].append(action.copy())
-        rec["states"].append(scene.flat_state())
         rec["ee_pos"].append(ee)
         rec["ee_ori"].append(rotation_vector(rot))
         rec["grip"].append(scene.gripper_qpos())
         rec["joints"].append(np.array(scene.data.qpos[joint_adr]))
         rec["quat"].append(quaternion_xyzw(rot))
-        if dropped:  # a no-op step OpenVLA's regeneration removes: nothing of it is written
+        if skip:  # a no-op step OpenVLA's regeneration removes: nothing of it is written
             for k in ("agent", "wrist", "boxes", "visible", "pixel"):
                 rec[k].append(None)
             return
@@ -141,8 +148,19 @@ def rollout_demo(scene: LiberoScene, init_state: np.ndarray, size: int, variant:
         rec["visible"].append(visible)
         rec["pixel"].append(_robosuite_pixel(scene, ee, size))
 
+    def before_step(action: np.ndarray) -> None:
+        dropped = variant == hdf5.OPENVLA and _is_noop(action, rec["actions"][-1] if rec["actions"] else None)
+        rec["actions"].append(action.copy())
+        rec["states"].append(scene.flat_state())
+        if variant == hdf5.OPENVLA:
+            observe(dropped)
+
+    def after_step(action: np.ndarray) -> None:  # the obs env.step returned, without another forward
+        observe(False)
+
     script = script_for(scene, task)
-    rollout = run_script(scene, script, record, PoseController(scene))
+    rollout = run_script(scene, script, before_step, PoseController(scene),
+                         after_step if variant == hdf5.ORIGINAL else None)
     for _ in range(5):  # let a released object come to rest before judging success
         scene.env.step(settle)
     if not scene.check_success():
@@ -150,7 +168,9 @@ def rollout_demo(scene: LiberoScene, init_state: np.ndarray, size: int, variant:
 
     actions = np.array(rec["actions"])
     keep = np.ones(len(actions), dtype=bool)
-    if variant == hdf5.OPENVLA:
+    if variant == hdf5.ORIGINAL:
+        keep[:CAP_INDEX] = False
+    else:
         for i in range(1, len(actions)):
             keep[i] = not _is_noop(actions[i], actions[i - 1])
     new_index = np.cumsum(keep) - 1  # kept position of each rollout step
@@ -172,16 +192,18 @@ def rollout_demo(scene: LiberoScene, init_state: np.ndarray, size: int, variant:
     quat = np.array(rec["quat"])[idx]
     rewards = np.zeros(t, dtype=np.uint8)
     rewards[-1] = 1
+    states = np.array(rec["states"])[idx]
     record_ = hdf5.DemoRecord(
-        actions=actions[idx], states=np.array(rec["states"])[idx],
+        actions=actions[idx], states=states,
         robot_states=np.concatenate([grip, ee, quat], axis=1), ee_pos=ee, ee_ori=np.array(rec["ee_ori"])[idx],
         gripper_states=grip, joint_states=np.array(rec["joints"])[idx],
         agentview=np.stack([rec["agent"][i] for i in idx]), wrist=np.stack([rec["wrist"][i] for i in idx]),
-        rewards=rewards, dones=rewards.copy(), model_file=scene.sim.model.get_xml(), init_state=start_state,
+        rewards=rewards, dones=rewards.copy(), model_file=scene.sim.model.get_xml(), init_state=states[0],
     )
     truth = {
         "objects": list(scene.objects.names),
         "frame": "raw",
+        "frames_show": OBS_AFTER_ACTION if variant == hdf5.ORIGINAL else OBS_BEFORE_ACTION,
         "boxes": np.stack([rec["boxes"][i] for i in idx]).tolist(),
         "visible": np.stack([rec["visible"][i] for i in idx]).astype(int).tolist(),
         "gripper_pixel_robosuite": [rec["pixel"][i] for i in idx],

@@ -228,8 +228,10 @@ def script_for(scene: LiberoScene, task: Task) -> Script:
 
 
 def run_script(scene: LiberoScene, script: Script, on_step: Callable[[np.ndarray], None],
-               controller: PoseController | None = None) -> Rollout:
-    """Execute a script; `on_step(action)` is called before every env step (to record)."""
+               controller: PoseController | None = None,
+               after_step: Callable[[np.ndarray], None] | None = None) -> Rollout:
+    """Execute a script; `on_step(action)` is called before every env step and `after_step(action)`
+    right after it (to record what the step's observation shows)."""
     ctl = controller or PoseController(scene)
     out = Rollout()
     step = 0
@@ -239,6 +241,8 @@ def run_script(scene: LiberoScene, script: Script, on_step: Callable[[np.ndarray
         for action in _waypoint_actions(scene, ctl, wp, target):
             on_step(action)
             scene.env.step(action)
+            if after_step is not None:
+                after_step(action)
             step += 1
         out.phases.append(PhaseRecord(wp.phase, wp.subtask, start, step))
     out.steps = step

@@ -75,6 +75,14 @@ class Replayer:
         assert self.points is not None
         return projected_boxes(self.points, np.asarray(data.geom_xpos), np.asarray(data.geom_xmat), camera)
 
+    def end_effectors(self, states: np.ndarray) -> np.ndarray:
+        """(T, 3) grip-site positions of stored states (state set only, no render)."""
+        out = np.zeros((states.shape[0], 3))
+        for i in range(states.shape[0]):
+            self.scene.set_state(states[i])
+            out[i] = self.scene.ee_pos()
+        return out
+
     def replay(self, states: np.ndarray) -> ReplayLabels:
         scene = self.scene
         t, k = states.shape[0], len(self.objects.names)

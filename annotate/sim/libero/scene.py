@@ -134,6 +134,31 @@ class LiberoScene:
     def flat_state(self) -> np.ndarray:
         return np.asarray(self.sim.get_state().flatten(), dtype=np.float64)
 
+    def step_from(self, state: np.ndarray, action: np.ndarray, gripper_commands: np.ndarray) -> np.ndarray:
+        """The flattened state one env step after `state` under `action`.
+
+        A flattened state is not all the simulator carries from step to step: robosuite's arm
+        controller caches the end-effector pose of its last update (a fresh scene's is the reset
+        pose: the goal would be that pose plus the action's delta), the Panda gripper ramps its
+        finger command by 0.01 per physics substep toward the sign of the action, and MuJoCo's
+        solver warm-starts from the previous step. All are set from the data (a controller
+        update from `state`, the command level after `gripper_commands`, the gripper actions up
+        to and including `action`, starting open; a cold solver start), so the result depends on
+        the episode only, never on what this scene replayed before.
+        """
+        self.set_state(state)
+        inner = self.env.env
+        substeps = int(round(inner.control_timestep / inner.model_timestep))
+        level = -1.0
+        for command in np.asarray(gripper_commands, dtype=np.float64)[:-1]:
+            level = float(np.clip(level + substeps * 0.01 * np.sign(command), -1.0, 1.0))
+        for robot in inner.robots:
+            robot.controller.new_update = True
+            robot.gripper.current_action = np.array([-level, level])
+        self.data.qacc_warmstart[:] = 0.0
+        self.env.step(np.asarray(action, dtype=np.float64))
+        return self.flat_state()
+
     def ee_pos(self) -> np.ndarray:
         return np.array(self.data.site_xpos[self.grip_site])
 

@@ -8,9 +8,12 @@ in the task's scene (built once per task per worker) and read the boxes, gripper
 distances and positions -> motion primitives and gripper spans -> a Plan from the planner
 (grounded by default; any `Planner` can be passed in) -> segments -> one CoT per step.
 
-Alignment: row t pairs states[t] (and the frames, boxes and gripper pixel rendered from it)
-with actions[t]. LIBERO files store no observation after the last action, so the motion of the
-last steps is measured up to the last stored state.
+Alignment: row t holds the file's frame t and actions[t], as the file pairs them. Every label of
+row t (boxes, gripper pixel, distances, motion) is computed from the simulator state frame t was
+rendered at, which depends on the layout (see `alignment`): states[t] in OpenVLA's files,
+states[t+1] in LIBERO's original release, whose last frame shows the state after the last action
+(stepped in the simulator). The layout found is recorded per episode (hyt/libero_alignment) and
+counted in the manifest.
 """
 
 from __future__ import annotations
@@ -24,7 +27,7 @@ import numpy as np
 
 from annotate.episode import AnnotatedEpisode, EpisodeError, EpisodeRef, Segment
 from annotate.motion import MotionThresholds
-from annotate.sources.libero import cot, hdf5, tasks
+from annotate.sources.libero import alignment, cot, hdf5, tasks
 from annotate.sources.libero.grounded import GroundedPlanner
 from annotate.sources.libero.orientation import Orientation, orient_boxes, orient_images, orient_points
 from annotate.llm.provenance import PROVENANCE_FIELDS, episode_provenance
@@ -42,7 +45,8 @@ ROBOT_TYPE = "panda"
 STATE_NAMES = ["x", "y", "z", "ax", "ay", "az", "gripper_left", "gripper_right"]  # eef position, axis-angle (base frame), fingers
 ACTION_NAMES = ["dx", "dy", "dz", "drx", "dry", "drz", "gripper"]
 EPISODE_FIELDS = ["source_key", "task_group", "num_objects", "success", "num_subtasks", "source_fingerprint",
-                  "suite", "variant", *PROVENANCE_FIELDS, "planner"]
+                  "suite", "variant", "libero_alignment", *PROVENANCE_FIELDS, "planner"]
+COUNTED_FIELDS = ("libero_alignment",)
 # Replayed and stored end-effector positions may differ by float noise; beyond this the states
 # belong to another model (wrong task or BDDL) and the labels would be wrong.
 EE_MISMATCH_M = 0.01
@@ -189,7 +193,8 @@ class ReplayedEpisode:
     variant: str
     resolved: tasks.ResolvedTask
     demo: hdf5.Demo
-    labels: Any  # annotate.sim.libero.replay.ReplayLabels
+    alignment: alignment.Alignment
+    labels: Any  # annotate.sim.libero.replay.ReplayLabels, of the states the frames show
     primitives: Primitives
     planning: PlanningInput
 
@@ -214,17 +219,28 @@ def replay_episode(ref: EpisodeRef, options: LiberoOptions) -> ReplayedEpisode:
                                                        f"{type(exc).__name__}: {exc}") from None
     from annotate.sim.libero.scene import StateMismatch
 
+    if demo.ee_pos is None:
+        raise EpisodeError(path, f"data/{demo_key} has no obs/ee_pos, so whether its frames were recorded before or "
+                                 f"after each action cannot be told; add obs/ee_pos (T, 3) from the recording")
     try:
-        labels = rep.replay(demo.states)
+        align = alignment.detect(demo.ee_pos, rep.end_effectors(demo.states), EE_MISMATCH_M)
+        if align.kind is None:
+            raise EpisodeError(path, f"data/{demo_key}: obs/ee_pos fits neither layout, it is up to {align.describe()}; "
+                                     f"the states do not fit task {resolved.name}'s model")
+        shown = demo.states
+        if align.kind == alignment.OBS_AFTER_ACTION:
+            last = rep.scene.step_from(demo.states[-1], demo.actions[-1], demo.actions[:, 6])
+            shown = np.concatenate([demo.states[1:], last[None]], axis=0)
+        labels = rep.replay(shown)
     except StateMismatch as exc:
         raise EpisodeError(path, f"data/{demo_key}/states do not fit the task's model: {exc}") from None
-    if demo.ee_pos is not None:
-        gap = float(np.max(np.linalg.norm(demo.ee_pos - labels.ee_pos, axis=1)))
-        if gap > EE_MISMATCH_M:
-            raise EpisodeError(path, f"data/{demo_key}: obs/ee_pos differs from the replayed states by up to "
-                                     f"{gap * 100:.1f} cm; the states do not fit task {resolved.name}'s model")
+    gap = np.linalg.norm(demo.ee_pos - labels.ee_pos, axis=1)
+    if gap.max() > EE_MISMATCH_M:
+        raise EpisodeError(path, f"data/{demo_key} ({align.kind}): obs/ee_pos differs from the replayed states by up to "
+                                 f"{gap.max() * 100:.1f} cm at step {int(gap.argmax())} of {len(gap)}; the states do not "
+                                 f"fit task {resolved.name}'s model")
     prims = motion_primitives(labels.ee_pos, finger_opening(labels.gripper_qpos), options.horizon, options.thresholds)
-    return ReplayedEpisode(ref, listing.variant, resolved, demo, labels, prims, planning_input(resolved, labels, prims))
+    return ReplayedEpisode(ref, listing.variant, resolved, demo, align, labels, prims, planning_input(resolved, labels, prims))
 
 
 def annotate_episode(ref: EpisodeRef, options: LiberoOptions) -> AnnotatedEpisode:
@@ -247,7 +263,7 @@ def annotated(ep: ReplayedEpisode, plan: Plan, options: LiberoOptions) -> Annota
         "source_key": ref.key, "task_group": ref.group, "num_objects": ref.num_objects,
         "success": bool(_success(ref.path, demo_key)), "num_subtasks": len(segments),
         "source_fingerprint": f"{hdf5.signature(ref.path)}:{demo_key}", "suite": ep.resolved.suite or "",
-        "variant": ep.variant, **episode_provenance(plan),
+        "variant": ep.variant, "libero_alignment": ep.alignment.kind, **episode_provenance(plan),
         "planner": json.dumps(plan.provenance, sort_keys=True, default=str),
     }
     return AnnotatedEpisode(ref=ref, task=ep.resolved.task.language, columns=columns, segments=segments, episode=episode)
@@ -334,6 +350,6 @@ def source_spec(options: LiberoOptions) -> "SourceSpec":
         dims={"state_dim": len(STATE_NAMES), "action_dim": len(ACTION_NAMES)},
         feature_names={"observation.state": STATE_NAMES, "action": ACTION_NAMES, "motion": ["dx", "dy", "dz"],
                        "gripper_pixel": ["u", "v"]},
-        episode_fields=EPISODE_FIELDS, annotate=annotate_episode, options=options, options_dict=options.as_dict(),
+        episode_fields=EPISODE_FIELDS, counted_fields=COUNTED_FIELDS, annotate=annotate_episode, options=options, options_dict=options.as_dict(),
         with_images=with_images, image_size=options.image_size if with_images else None,
     )
