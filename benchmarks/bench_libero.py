@@ -1,10 +1,13 @@
-"""LIBERO labels: quality against the scripted demos' ground truth, and replay cost per step.
+"""LIBERO labels: quality against the scripted demos' ground truth per layout, and replay cost per step.
 
     PYTHONPATH=. python benchmarks/bench_libero.py                       # the bundled sample
+    PYTHONPATH=. python benchmarks/bench_libero.py --generate 2          # + 2 fresh demos per layout
     PYTHONPATH=. python benchmarks/bench_libero.py --input demos/ --speed-steps 60
 
 Quality (every demo with a <task>_demo.phases.json beside its file, as `annotate libero
-generate` writes them):
+generate` writes them), one table per layout: obs_after_action (LIBERO's original release,
+`--variant original`) and obs_before_action (OpenVLA's files, `--variant openvla`). The layout
+each demo was detected as is checked against the one its generator wrote:
   - subtask start error, steps: |planned start - scripted start| per subtask (goal <= 3)
   - box IoU against the simulator truth recorded live at generation (goal >= 0.9), for the
     segmentation boxes (default) and the projected geom boxes (--boxes projection)
@@ -51,19 +54,26 @@ def demos_with_truth(root: Path) -> list[tuple[Path, str, dict]]:
     return out
 
 
-def quality(root: Path, orientation: Orientation) -> dict[str, list[float]]:
+METRICS = ("start_err", "iou_seg", "iou_proj", "px_err", "subtask_count_ok", "by_kind", "layout_ok")
+
+
+def quality(root: Path, orientation: Orientation) -> dict[str, dict[str, list]]:
+    """Per layout (as the generator wrote it), the label errors of every demo with truth."""
     refs, rejects, sizes = source.list_episodes(root)
     if rejects:
         raise SystemExit(f"listing rejected: {rejects}")
     by_key = {(r.path, r.key.rsplit("/", 1)[-1]): r for r in refs}
-    m: dict[str, list] = {k: [] for k in ("start_err", "iou_seg", "iou_proj", "px_err", "subtask_count_ok", "by_kind")}
+    by_layout: dict[str, dict[str, list]] = {}
     for file, key, truth_doc in demos_with_truth(root):
         ref = by_key[(file, key)]
         size = hdf5.open_file(file).image_size or 128
         truth = truth_doc["truth"]
+        layout = truth.get("frames_show", "obs_before_action")
+        m = by_layout.setdefault(layout, {k: [] for k in METRICS})
         for mode in ("segmentation", "projection"):
             opts = source.LiberoOptions(images="none", orientation=orientation, boxes=mode, image_size=size)
             ep = source.annotate_episode(ref, opts)
+            m["layout_ok"].append(float(ep.episode["libero_alignment"] == layout))
             want = orient_boxes(np.array(truth["boxes"]), size, orientation)
             vis = np.array(truth["visible"], dtype=bool)
             objs = truth["objects"]
@@ -88,7 +98,7 @@ def quality(root: Path, orientation: Orientation) -> dict[str, list[float]]:
                 else:
                     want_px = np.stack([rs[:, 1], size - 1 - rs[:, 0]], axis=1)
                 m["px_err"] += np.linalg.norm(np.asarray(ep.columns["gripper_pixel"]) - want_px, axis=1).tolist()
-    return m
+    return by_layout
 
 
 def speed(root: Path, steps: int, repeats: int) -> dict[str, float]:
@@ -143,20 +153,28 @@ def speed(root: Path, steps: int, repeats: int) -> dict[str, float]:
             "steps": len(states)}
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--input", type=Path, default=resource_dir("data_samples") / "libero")
-    ap.add_argument("--orientation", default="openvla", choices=[o.value for o in Orientation])
-    ap.add_argument("--speed-steps", type=int, default=40)
-    ap.add_argument("--repeats", type=int, default=3)
-    args = ap.parse_args()
-    load = os.getloadavg()
-    print(f"load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} on {os.cpu_count()} CPUs; input {args.input}\n")
+def generated(sample: Path, per_layout: int) -> Path:
+    """A temporary folder with the sample and `per_layout` fresh demos of each layout."""
+    import shutil
+    import tempfile
 
-    m = quality(args.input, Orientation(args.orientation))
+    from annotate.sim.libero.generate import GenerateOptions, generate
+
+    root = Path(tempfile.mkdtemp(prefix="bench-libero-"))
+    shutil.copytree(sample, root / "sample")
+    for variant in (hdf5.ORIGINAL, hdf5.OPENVLA):
+        start = time.perf_counter()
+        rep = generate(GenerateOptions(suite="libero_spatial", task=0, demos=per_layout, out=root / variant / "libero_spatial",
+                                       variant=variant, first_init=1, max_attempts=2 * per_layout))
+        print(f"generated {rep.kept} {variant} demo(s) in {time.perf_counter() - start:.0f} s ({rep.attempts} attempts)")
+    return root
+
+
+def report(layout: str, m: dict[str, list], orientation: str) -> None:
     n = len(m["iou_seg"])
-    print(f"Label quality ({n} scripted demos, orientation {args.orientation})")
+    print(f"Label quality, layout {layout} ({n} scripted demos, orientation {orientation})")
     print(f"{'metric':42s} {'mean':>8s} {'median':>8s} {'max/min':>8s} {'goal':>8s}")
+    print(f"{'layout detected as written':42s} {np.mean(m['layout_ok']):8.2f} {'':8s} {'':8s} {'1.00':>8s}")
     err = np.array(m["start_err"], dtype=float)
     print(f"{'subtask start error, steps':42s} {err.mean():8.2f} {np.median(err):8.1f} {err.max():8.0f} {'<= 3':>8s}")
     kinds = sorted({k for k, _ in m["by_kind"]})
@@ -168,9 +186,28 @@ def main() -> None:
         v = np.array(m[key])
         print(f"{label:42s} {v.mean():8.3f} {np.median(v):8.3f} {v.min():8.3f} {'>= 0.9' if key == 'iou_seg' else '':>8s}")
     px = np.array(m["px_err"])
-    print(f"{'gripper pixel error vs robosuite, px':42s} {px.mean():8.2f} {np.median(px):8.2f} {px.max():8.2f} {'':>8s}\n")
+    print(f"{'gripper pixel error vs robosuite, px':42s} {px.mean():8.2f} {np.median(px):8.2f} {px.max():8.2f} {'<= 2':>8s}\n")
 
-    s = speed(args.input, args.speed_steps, args.repeats)
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--input", type=Path, default=resource_dir("data_samples") / "libero")
+    ap.add_argument("--orientation", default="openvla", choices=[o.value for o in Orientation])
+    ap.add_argument("--generate", type=int, default=0,
+                    help="Also generate this many demos per layout of LIBERO-Spatial task 0 (into a temporary folder) and score them.")
+    ap.add_argument("--speed-steps", type=int, default=40)
+    ap.add_argument("--repeats", type=int, default=3)
+    args = ap.parse_args()
+    load = os.getloadavg()
+    print(f"load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} on {os.cpu_count()} CPUs; input {args.input}\n")
+
+    root = args.input
+    if args.generate:
+        root = generated(args.input, args.generate)
+    for layout, m in sorted(quality(root, Orientation(args.orientation)).items()):
+        report(layout, m, args.orientation)
+
+    s = speed(root, args.speed_steps, args.repeats)
     bare = s["bare_seg_ms"]
     print(f"Replay cost per step ({s['steps']} steps, median of {args.repeats}; scene build {s['scene_build_s']:.1f} s once per task)")
     print(f"{'stage':42s} {'ms/step':>8s} {'x bare':>8s}")
@@ -180,6 +217,10 @@ def main() -> None:
                        ("replay_proj_ms", "full replay step, projected boxes")):
         print(f"{label:42s} {s[key]:8.2f} {s[key] / bare:8.2f}")
     print(f"\nratio full replay step / bare segmentation render: {s['replay_seg_ms'] / bare:.2f}x (goal <= 1.5x)")
+    if args.generate:
+        import shutil
+
+        shutil.rmtree(root, ignore_errors=True)
 
 
 if __name__ == "__main__":

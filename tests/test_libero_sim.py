@@ -1,6 +1,7 @@
-"""LIBERO in the simulator, on the bundled sample: replay labels against the truth recorded at
-generation, the CLI end to end with bad episodes beside a good one, and the generator's OpenVLA
-variant. One scene (LIBERO-Spatial task 0) is built once for the whole module: every test uses
+"""LIBERO in the simulator, on the bundled sample (the original release's layout: frames after
+each action, first 5 steps dropped): replay labels against the truth recorded at generation, the
+CLI end to end with bad episodes beside a good one, and the generator's OpenVLA variant (frames
+before each action). One scene (LIBERO-Spatial task 0) is built once for the whole module: every test uses
 that task, and the per-process scene cache makes the pipeline and the generator reuse it."""
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from typer.testing import CliRunner
 
 from annotate.resources import resource_dir
 from annotate.sources.libero import hdf5, source
+from annotate.sources.libero.alignment import OBS_AFTER_ACTION, OBS_BEFORE_ACTION
 from annotate.sources.libero.orientation import Orientation, orient_boxes
 
 pytestmark = pytest.mark.sim
@@ -70,11 +72,14 @@ def sample_episode():
 
 def test_sample_labels_match_the_simulator_truth(sample_episode):
     ref, options, ep = sample_episode
-    truth = _truth(SAMPLE)["demos"]["demo_0"]
+    doc = _truth(SAMPLE)
+    truth = doc["demos"]["demo_0"]
+    assert doc["variant"] == hdf5.ORIGINAL and truth["truth"]["frames_show"] == OBS_AFTER_ACTION
+    assert ep.episode["libero_alignment"] == OBS_AFTER_ACTION  # measured, not taken from the phases file
     _check_against_truth(ep, truth, 128)
     c = ep.columns
     t = ep.length
-    assert t == truth["length"] == 121
+    assert t == truth["length"] == truth["rollout_steps"] - 5 == 116  # LIBERO's cap_index drops 5 steps
     # The CoT carries each part in the paper's order, equal to its own column.
     for i in (0, 40, t - 1):
         lines = c["thought"][i].splitlines()
@@ -95,6 +100,7 @@ def test_sample_labels_match_the_simulator_truth(sample_episode):
     again = source.annotate_episode(ref, options)
     assert cached_scenes() == 1  # the second episode of the task reused the scene
     assert list(again.columns["thought"]) == list(c["thought"])  # replay is deterministic
+    assert again.columns["object_positions"] == c["object_positions"]  # the stepped last state too
 
 
 def _copy(src: Path, dst: Path, edit=None) -> Path:
@@ -131,6 +137,7 @@ def test_cli_annotates_the_good_and_rejects_the_bad(tmp_path: Path, sample_episo
     _copy(SAMPLE, inp / SAMPLE.name)
     _copy(SAMPLE, inp / "narrow" / SAMPLE.name, _narrow_states)
     _copy(SAMPLE, inp / "scrambled" / SAMPLE.name, _scramble_arm)
+    _copy(SAMPLE, inp / "no_ee" / SAMPLE.name, lambda f: f["data/demo_0/obs"].__delitem__("ee_pos"))
 
     def no_attrs(f: h5py.File) -> None:
         for k in list(f["data"].attrs):
@@ -143,12 +150,18 @@ def test_cli_annotates_the_good_and_rejects_the_bad(tmp_path: Path, sample_episo
     manifest = json.loads((out / "meta" / "manifest.json").read_text())
     reasons = {Path(r["file"]).parent.name: r["reason"] for r in manifest["rejects"]}
     assert "do not fit" in reasons["narrow"] and "1 + nq" in reasons["narrow"]
-    assert "differs from the replayed states" in reasons["scrambled"]
+    assert "fits neither layout" in reasons["scrambled"]
+    assert "cm from the states before each action" in reasons["scrambled"]
+    assert "cm from the states after it" in reasons["scrambled"]
+    assert "no obs/ee_pos" in reasons["no_ee"]
     assert "unknown task 'stack_the_moon_on_the_plate'" in reasons["unknown"]
-    assert manifest["counts"]["annotated"] == 1 and manifest["counts"]["rejected"] == 3
+    assert manifest["counts"]["annotated"] == 1 and manifest["counts"]["rejected"] == 4
+    assert manifest["episode_counts"] == {"libero_alignment": {OBS_AFTER_ACTION: 1}}
     assert validate_dataset(out) == []
     table = pq.read_table(next((out / "data").rglob("*.parquet")))
-    assert table.num_rows == 121
+    assert table.num_rows == 116
+    episodes = pq.read_table(next((out / "meta" / "episodes").rglob("*.parquet"))).to_pylist()
+    assert [e["hyt/libero_alignment"] for e in episodes] == [OBS_AFTER_ACTION]
     assert table.schema.field("visible_objects").type.value_type.names == ["name", "bbox"]
     info = json.loads((out / "meta" / "info.json").read_text())
     assert info["features"]["observation.images.base"]["shape"] == [128, 128, 3]
@@ -173,4 +186,5 @@ def test_generated_openvla_variant_annotates_like_its_script(tmp_path: Path, sam
     refs, rejects, _ = source.list_episodes(tmp_path)  # task from the file name: no attrs
     assert not rejects
     ep = source.annotate_episode(refs[0], source.LiberoOptions(images="none", image_size=256))
+    assert truth["truth"]["frames_show"] == ep.episode["libero_alignment"] == OBS_BEFORE_ACTION
     _check_against_truth(ep, truth, 256)
