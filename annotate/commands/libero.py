@@ -128,6 +128,7 @@ def libero(
     summary = run_or_fail(source.source_spec(options), selected, refs=refs, listing_rejects=listing_rejects,
                           input_path=input_path, out_path=out_path, demos=demos, seed=seed, workers=workers,
                           file_mb=file_mb, overwrite=overwrite, quiet=quiet)
+    _print_layouts(out_path)
     if planner is not None:
         st = planner.stats
         console.print(f"  LLM {planner.client.model} ({planner.client.backend}): {st.model_calls} model calls, "
@@ -136,6 +137,17 @@ def libero(
                       f"(per-episode provenance: hyt/plan_source, hyt/llm_* in meta/episodes)")
         planner.close()
     raise typer.Exit(summary.exit_code)
+
+
+def _print_layouts(out: Path) -> None:
+    """Which frame layout the annotated demos were found in (from the manifest just written)."""
+    from annotate.dataset import read_manifest
+
+    counts = ((read_manifest(out) or {}).get("episode_counts") or {}).get("libero_alignment")
+    if counts:
+        found = ", ".join(f"{n} {kind}" for kind, n in counts.items())
+        console.print(f"  frame layout: {found} (obs_after_action: LIBERO's original release; "
+                      f"obs_before_action: OpenVLA's files; per episode: hyt/libero_alignment)")
 
 
 def _already_complete(out: Path, spec, selected, demos, seed) -> bool:
@@ -164,7 +176,7 @@ def generate(
     task: Annotated[int, typer.Option(help="Task index within the suite (LIBERO's benchmark order).")],
     out: Annotated[Path, typer.Option("--out", "-o", help="Folder for <task>_demo.hdf5 and its phases file.")],
     demos: Annotated[int, typer.Option(help="Successful demos to write.")] = 1,
-    variant: Annotated[Variant, typer.Option(help="original: 128 px with data attrs; openvla: 256 px, no-op steps removed, no attrs.")] = Variant.original,
+    variant: Annotated[Variant, typer.Option(help="original: as LIBERO's create_dataset.py (128 px, data attrs, obs after each action, first 5 steps dropped); openvla: 256 px, obs before each action, no-op steps removed, no attrs.")] = Variant.original,
     image_size: Annotated[Optional[int], typer.Option(help="Frame side in pixels. Default: 128 original, 256 openvla.")] = None,
     first_init: Annotated[int, typer.Option(help="First of the task's benchmark initial states to start from.")] = 0,
     max_attempts: Annotated[Optional[int], typer.Option(help="Initial states to try at most. Default: 3 x --demos.")] = None,

@@ -15,7 +15,9 @@ One file per task, `<task>_demo.hdf5`:
         obs/joint_states (T, 7)
 
 Variants: the original release (128 px, attrs present) and OpenVLA's regenerated files (256 px,
-no-op actions removed, only successes, no `data.attrs`). Nothing here relies on the attrs.
+no-op actions removed, only successes, no `data.attrs`). Nothing here relies on the attrs. They
+also pair frames and states differently (obs after vs before each action); `alignment` measures
+which, since neither file says.
 """
 
 from __future__ import annotations
