@@ -1,67 +1,344 @@
 """A restricted unpickler for the pickles that demonstration datasets ship.
 
-ClevrSkills stores its solver trace (`action_trace.pickle.bz2`) and action labels
-(`action_labels.npy`) as pickles. Unpickling runs whatever callables the file names, so a
-downloaded dataset could execute code. The solver code only ever puts builtins containers,
-numbers, strings, tuples and numpy arrays / dtypes / scalars in them, so that is all this
-unpickler admits; any other global is refused with an error naming the file and the global.
+ClevrSkills stores its solver trace (`action_trace.pickle.bz2`) as a pickle, and researchers
+download such datasets from strangers: unpickling runs whatever callables the file names, so this
+module is the one place where a data file could run code. Three layers, each enough alone for
+code execution, all three together for memory:
+
+1. Names. `find_class` answers from a table of exact (module, name) pairs resolved once, at
+   import, from the real modules. Nothing is imported or looked up at load time, so a dotted name
+   (`("numpy.dtypes", "__builtins__.get")`, which protocol 4 would resolve attribute by attribute)
+   or a module prefix can never reach anything: a pair is in the table or it is refused.
+2. Structure. Before the C unpickler runs, the opcode stream is walked once with a symbolic
+   stack (`_prescan`): opcodes that call arbitrary classes (INST, OBJ, NEWOBJ, EXT*, PERSID,
+   out-of-band buffers) are refused, a global may be called by REDUCE only if it is a callable
+   on the table, and no global may be the target of BUILD / APPEND / SETITEM (which would set
+   attributes on our own guard functions). Memo indices must be the sequential ones a real
+   pickler writes (the C unpickler preallocates up to a PUT's index: a 10-byte file could ask
+   for 32 GB).
+3. Sizes. Callables that allocate (bytes, bytearray, numpy's array and scalar constructors) are
+   guards that check the size against `max_bytes` before they run; the caller sets `max_bytes`
+   from what the episode can need.
+
+Everything a refusal raises is a `PickleRefused` naming the file; nothing of it was executed.
 """
 
 from __future__ import annotations
 
 import bz2
+import gzip
+import importlib
 import io
+import math
 import pickle
+import pickletools
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-# (module, name) pairs a trace may reference. numpy 1.x pickles use numpy.core, numpy 2.x
-# numpy._core; protocol-2 pickles of arrays encode their buffer through _codecs.encode.
-_ALLOWED: frozenset[tuple[str, str]] = frozenset(
-    [("builtins", n) for n in (
-        "dict", "list", "tuple", "set", "frozenset", "int", "float", "complex", "str",
-        "bytes", "bytearray", "bool", "slice", "range", "NoneType",
-    )]
-    + [(m, n) for m in ("numpy.core.multiarray", "numpy._core.multiarray")
-       for n in ("_reconstruct", "scalar")]
-    + [(m, "_frombuffer") for m in ("numpy.core.numeric", "numpy._core.numeric")]  # protocol 5 arrays
-    + [("numpy", "ndarray"), ("numpy", "dtype"), ("_codecs", "encode")]
-)
-_ALLOWED_MODULE_PREFIXES = ("numpy.dtypes",)  # numpy >= 1.25 dtype classes (Float64DType, ...)
+import numpy as np
+
+DEFAULT_MAX_BYTES = 256 << 20  # a whole pickle, decompressed, and any one array in it
+MAX_DEPTH = 64  # nesting of containers in the loaded value; real traces reach 6
 
 
-class ForbiddenPickleError(pickle.UnpicklingError):
-    """The pickle names a global outside the allowed set; nothing of it was executed."""
+class PickleRefused(pickle.UnpicklingError):
+    """The pickle asks for something outside the policy; nothing of it was executed."""
+
+    def __init__(self, path: str, reason: str) -> None:
+        self.path, self.reason = path, reason
+        super().__init__(f"{path}: {reason}")
+
+
+class ForbiddenPickleError(PickleRefused):
+    """The pickle names a global outside the allowed set."""
 
     def __init__(self, path: str, module: str, name: str) -> None:
-        self.path, self.module, self.name = path, module, name
+        self.module, self.name = module, name
         super().__init__(
-            f"{path}: refused to unpickle forbidden global {module}.{name} "
-            "(only builtins, tuples and numpy arrays/dtypes/scalars are allowed)"
+            path,
+            f"refused to unpickle forbidden global {module}.{name} "
+            "(only builtins containers, numbers, strings and numpy arrays/dtypes/scalars are allowed)",
         )
 
 
+# --------------------------------------------------------------------------- the table
+
+
+def _numpy_core(sub: str) -> Any:
+    """numpy 2 keeps its internals in numpy._core, numpy 1 in numpy.core; never import the
+    deprecated numpy.core shim on numpy 2 (it warns), and accept both names in files."""
+    try:
+        return importlib.import_module(f"numpy._core.{sub}")
+    except ImportError:  # numpy < 1.26
+        return importlib.import_module(f"numpy.core.{sub}")
+
+
+_multiarray = _numpy_core("multiarray")
+_numeric = _numpy_core("numeric")
+_DTYPE_CLASSES = (
+    "BoolDType", "Int8DType", "ByteDType", "UInt8DType", "UByteDType", "Int16DType", "ShortDType",
+    "UInt16DType", "UShortDType", "Int32DType", "IntDType", "UInt32DType", "UIntDType", "Int64DType",
+    "LongDType", "UInt64DType", "ULongDType", "LongLongDType", "ULongLongDType", "Float16DType",
+    "Float32DType", "Float64DType", "LongDoubleDType", "Complex64DType", "Complex128DType",
+    "CLongDoubleDType", "ObjectDType", "BytesDType", "StrDType", "VoidDType", "DateTime64DType",
+    "TimeDelta64DType",
+)
+
+
+def _bytes_of(count: int, itemsize: int) -> int:
+    return count * max(itemsize, 1)  # itemsize 0 ('S0', 'V0') still costs per element when used
+
+
+class _Guards:
+    """The allocating callables, each checking its size against the load's budget first."""
+
+    def __init__(self, path: str, max_bytes: int) -> None:
+        self.path, self.max_bytes = path, max_bytes
+
+    def _check(self, nbytes: int, what: str) -> None:
+        if nbytes > self.max_bytes:
+            raise PickleRefused(self.path, f"{what} would allocate {nbytes:,} bytes, over the limit of "
+                                           f"{self.max_bytes:,} for this file")
+
+    def _count(self, shape: Any, what: str) -> int:
+        dims = (shape,) if isinstance(shape, int) else tuple(shape)
+        if not all(isinstance(d, (int, np.integer)) and not isinstance(d, bool) and d >= 0 for d in dims):
+            raise PickleRefused(self.path, f"{what} has an invalid shape {shape!r}")
+        if len(dims) > 32:
+            raise PickleRefused(self.path, f"{what} has {len(dims)} dimensions")
+        return math.prod(int(d) for d in dims)
+
+    def _dtype(self, dtype: Any, what: str) -> np.dtype:
+        if not isinstance(dtype, np.dtype):
+            raise PickleRefused(self.path, f"{what} needs a numpy dtype, found {type(dtype).__name__}")
+        self._check(dtype.itemsize, f"{what} dtype {dtype}")
+        return dtype
+
+    def bytes_(self, *args: Any) -> bytes:
+        if args and isinstance(args[0], int):
+            self._check(args[0], "bytes(n)")
+        return bytes(*args)
+
+    def bytearray_(self, *args: Any) -> bytearray:
+        if args and isinstance(args[0], int):
+            self._check(args[0], "bytearray(n)")
+        return bytearray(*args)
+
+    def encode(self, obj: Any, encoding: str = "utf-8", errors: str = "strict") -> bytes:
+        # Protocol-2 numpy pickles carry array buffers as latin-1 text; no other codec is needed.
+        if not isinstance(obj, str) or encoding not in ("latin1", "latin-1"):
+            raise PickleRefused(self.path, f"_codecs.encode is allowed only for str to latin1, got {encoding!r}")
+        return obj.encode("latin1", errors if errors in ("strict",) else "strict")
+
+    def reconstruct(self, subtype: Any, shape: Any, dtype: Any) -> np.ndarray:
+        if subtype is not np.ndarray:
+            raise PickleRefused(self.path, f"_reconstruct of {getattr(subtype, '__name__', subtype)!r} (only numpy.ndarray)")
+        dtype = np.dtype(dtype) if isinstance(dtype, (bytes, str)) and len(dtype) <= 8 else dtype
+        dtype = self._dtype(dtype, "_reconstruct")
+        self._check(_bytes_of(self._count(shape, "_reconstruct"), dtype.itemsize), "an array")
+        return _multiarray._reconstruct(subtype, shape, dtype)
+
+    def scalar(self, dtype: Any, *args: Any) -> Any:
+        self._dtype(dtype, "scalar")
+        return _multiarray.scalar(dtype, *args)
+
+    def frombuffer(self, buf: Any, dtype: Any, shape: Any, order: Any) -> np.ndarray:
+        dtype = self._dtype(dtype, "_frombuffer")
+        self._check(_bytes_of(self._count(shape, "_frombuffer"), dtype.itemsize), "an array")
+        return _numeric._frombuffer(buf, dtype, shape, order)
+
+    def dtype(self, obj: Any, align: bool = False, copy: bool = False) -> np.dtype:
+        if not isinstance(obj, str) or len(obj) > 16:  # numpy pickles dtypes by their short code ('f8', 'O8', 'V12', 'U5')
+            raise PickleRefused(self.path, f"numpy.dtype({obj!r}) (dtypes are pickled by their short type code)")
+        out = np.dtype(obj, align=bool(align), copy=bool(copy))
+        return self._dtype(out, "numpy.dtype")
+
+
+# Values a pickle may name and REDUCE may call, by exact pair; the guard's method name, or the object.
+_CALLABLE: dict[tuple[str, str], str | Any] = {
+    ("builtins", "set"): set, ("builtins", "frozenset"): frozenset, ("builtins", "complex"): complex,
+    ("builtins", "list"): list, ("builtins", "tuple"): tuple, ("builtins", "dict"): dict,
+    ("builtins", "int"): int, ("builtins", "float"): float, ("builtins", "str"): str, ("builtins", "bool"): bool,
+    ("builtins", "bytes"): "bytes_", ("builtins", "bytearray"): "bytearray_",
+    ("_codecs", "encode"): "encode", ("numpy", "dtype"): "dtype",
+    **{(f"numpy.{core}.multiarray", "_reconstruct"): "reconstruct" for core in ("core", "_core")},
+    **{(f"numpy.{core}.multiarray", "scalar"): "scalar" for core in ("core", "_core")},
+    **{(f"numpy.{core}.numeric", "_frombuffer"): "frombuffer" for core in ("core", "_core")},
+}
+# Values a pickle may name but never call: numpy.ndarray is _reconstruct's first argument, the
+# dtype classes (numpy >= 1.25) appear when a dtype's class itself was pickled.
+_VALUE_ONLY: dict[tuple[str, str], Any] = {
+    ("numpy", "ndarray"): np.ndarray,
+    **{("numpy.dtypes", n): getattr(np.dtypes, n) for n in _DTYPE_CLASSES if hasattr(getattr(np, "dtypes", None), n)},
+}
+ALLOWED_NAMES: frozenset[tuple[str, str]] = frozenset(_CALLABLE) | frozenset(_VALUE_ONLY)
+_PY2_MODULES = {"__builtin__": "builtins"}  # protocol <= 2 pickles name builtins the Python 2 way
+
+
+# --------------------------------------------------------------------------- the structural pre-scan
+
+_FORBIDDEN_OPS = frozenset(
+    ["INST", "OBJ", "NEWOBJ", "NEWOBJ_EX", "EXT1", "EXT2", "EXT4", "PERSID", "BINPERSID", "NEXT_BUFFER", "READONLY_BUFFER"]
+)
+_MUTATES_TOP = {"BUILD": 2, "APPEND": 2, "SETITEM": 3}  # opcode -> depth of the object it changes
+_MUTATES_MARKED = frozenset(["APPENDS", "SETITEMS", "ADDITEMS"])  # the object below the mark
+_MARK = object()
+
+
+def _prescan(data: bytes, path: str) -> None:
+    """Refuse a pickle whose opcode stream could call or mutate what it must not (see module doc)."""
+    stack: list[Any] = []
+    marks: list[int] = []
+    memo: dict[int, Any] = {}
+
+    def pop(n: int) -> list[Any]:
+        if n > len(stack) - (marks[-1] if marks else 0) or n < 0:
+            raise PickleRefused(path, "malformed pickle (stack underflow)")
+        out = stack[len(stack) - n:]
+        del stack[len(stack) - n:]
+        return out
+
+    def pop_mark() -> list[Any]:
+        if not marks:
+            raise PickleRefused(path, "malformed pickle (no MARK)")
+        start = marks.pop()
+        out = stack[start:]
+        del stack[start:]
+        return out
+
+    def is_global(v: Any) -> bool:
+        return isinstance(v, tuple) and len(v) == 3 and v[0] is _MARK
+
+    try:
+        ops = pickletools.genops(data)
+        for op, arg, _pos in ops:
+            name = op.name
+            if name in _FORBIDDEN_OPS:
+                raise PickleRefused(path, f"refused opcode {name} (it can instantiate arbitrary classes)")
+            if name == "MARK":
+                marks.append(len(stack))
+                continue
+            if name in ("GLOBAL", "STACK_GLOBAL"):
+                module, qual = arg.split(" ", 1) if name == "GLOBAL" else pop(2)
+                if not (isinstance(module, str) and isinstance(qual, str)):
+                    raise PickleRefused(path, "refused STACK_GLOBAL whose names are not literal strings")
+                if (_PY2_MODULES.get(module, module), qual) not in ALLOWED_NAMES:
+                    raise ForbiddenPickleError(path, module, qual)
+                stack.append((_MARK, module, qual))
+                continue
+            if name in ("PUT", "BINPUT", "LONG_BINPUT", "MEMOIZE"):
+                index = len(memo) if name == "MEMOIZE" else int(arg)
+                if index > len(memo):
+                    raise PickleRefused(path, f"memo index {index} out of sequence (a real pickler writes {len(memo)})")
+                if not stack:
+                    raise PickleRefused(path, "malformed pickle (memo of an empty stack)")
+                memo[index] = stack[-1]
+                continue
+            if name in ("GET", "BINGET", "LONG_BINGET"):
+                if int(arg) not in memo:
+                    raise PickleRefused(path, f"memo index {arg} was never stored")
+                stack.append(memo[int(arg)])
+                continue
+            if name == "REDUCE":
+                func, _args = pop(2)
+                if is_global(func):
+                    key = (_PY2_MODULES.get(func[1], func[1]), func[2])
+                    if key not in _CALLABLE:
+                        raise PickleRefused(path, f"refused to call {func[1]}.{func[2]} (it may be named, never called)")
+                else:
+                    raise PickleRefused(path, "refused REDUCE on a value that is not a named global")
+                stack.append(None)
+                continue
+            if name in _MUTATES_TOP:
+                depth = _MUTATES_TOP[name]
+                if len(stack) < depth or is_global(stack[-depth]):
+                    raise PickleRefused(path, f"refused {name} on a global (it would change our own objects)")
+                pop(depth - 1)
+                continue
+            if name in _MUTATES_MARKED:
+                items = pop_mark()
+                if not stack or is_global(stack[-1]):
+                    raise PickleRefused(path, f"refused {name} on a global (it would change our own objects)")
+                del items
+                continue
+            # Every other opcode: pop what it takes, push one opaque value per result.
+            before = op.stack_before
+            if pickletools.markobject in before:
+                pop_mark()
+                before = [b for b in before if b is not pickletools.markobject and b is not pickletools.stackslice]
+            pop(len(before))
+            for _ in op.stack_after:
+                stack.append(arg if name in ("SHORT_BINUNICODE", "BINUNICODE", "BINUNICODE8", "UNICODE",
+                                             "STRING", "BINSTRING", "SHORT_BINSTRING") else None)
+    except PickleRefused:
+        raise
+    except (ValueError, IndexError, KeyError, TypeError, UnicodeDecodeError) as exc:
+        raise PickleRefused(path, f"malformed or truncated pickle ({exc})") from None
+
+
+# --------------------------------------------------------------------------- loading
+
+
 class _RestrictedUnpickler(pickle.Unpickler):
-    def __init__(self, file: io.BufferedIOBase, path: str) -> None:
+    def __init__(self, file: io.BufferedIOBase, path: str, guards: _Guards) -> None:
         super().__init__(file)
         self._path = path
+        self._guards = guards
 
     def find_class(self, module: str, name: str) -> Any:
-        if module == "__builtin__":  # protocol <= 2 pickles name builtins the Python 2 way
-            module = "builtins"
-        if (module, name) in _ALLOWED or module.startswith(_ALLOWED_MODULE_PREFIXES):
-            return super().find_class(module, name)
+        key = (_PY2_MODULES.get(module, module), name)
+        if key in _CALLABLE:
+            entry = _CALLABLE[key]
+            return getattr(self._guards, entry) if isinstance(entry, str) else entry
+        if key in _VALUE_ONLY:
+            return _VALUE_ONLY[key]
         raise ForbiddenPickleError(self._path, module, name)
 
+    def persistent_load(self, pid: Any) -> Any:
+        raise PickleRefused(self._path, "refused persistent id")
 
-def load_restricted(path: str | Path) -> Any:
-    """Load a pickle (plain, or bz2-compressed when the name ends in .bz2) through the allow-list."""
+
+def _check_depth(value: Any, path: str) -> None:
+    """Deeply nested containers load fine but crash later consumers with RecursionError."""
+    stack = [(value, 1)]
+    while stack:
+        v, depth = stack.pop()
+        if depth > MAX_DEPTH:
+            raise PickleRefused(path, f"containers nested deeper than {MAX_DEPTH} levels")
+        if isinstance(v, dict):
+            stack.extend((x, depth + 1) for x in (*v.keys(), *v.values()))
+        elif isinstance(v, (list, tuple, set, frozenset)):
+            stack.extend((x, depth + 1) for x in v)
+
+
+def read_capped(path: str | Path, max_bytes: int) -> bytes:
+    """The file's bytes, decompressed when it ends in .bz2 or .gz, refused past `max_bytes`.
+
+    Decompression is incremental, so a 1.5 KB bomb that would unpack to 2 GiB costs at most
+    `max_bytes` of memory before it is refused."""
     path = Path(path)
-    opener = bz2.open if path.suffix == ".bz2" else open
-    with opener(path, "rb") as fh:
-        return _RestrictedUnpickler(fh, str(path)).load()
+    opener: Callable[..., Any] = {".bz2": bz2.open, ".gz": gzip.open}.get(path.suffix, open)
+    try:
+        with opener(path, "rb") as fh:
+            data = fh.read(max_bytes + 1)
+    except (OSError, EOFError, ValueError) as exc:
+        raise PickleRefused(str(path), f"unreadable or corrupt compressed file ({type(exc).__name__}: {exc})") from None
+    if len(data) > max_bytes:
+        raise PickleRefused(str(path), f"decompresses to more than {max_bytes:,} bytes, the most this episode can need")
+    return data
 
 
-def loads_restricted(data: bytes, path: str = "<bytes>") -> Any:
-    """Like load_restricted, for bytes already in memory; `path` names them in errors."""
-    return _RestrictedUnpickler(io.BytesIO(data), path).load()
+def loads_restricted(data: bytes, path: str = "<bytes>", max_bytes: int = DEFAULT_MAX_BYTES) -> Any:
+    """Unpickle `data` through the policy; `path` names it in errors."""
+    if len(data) > max_bytes:
+        raise PickleRefused(path, f"{len(data):,} bytes of pickle, over the limit of {max_bytes:,}")
+    _prescan(data, path)
+    value = _RestrictedUnpickler(io.BytesIO(data), path, _Guards(path, max_bytes)).load()
+    _check_depth(value, path)
+    return value
+
+
+def load_restricted(path: str | Path, max_bytes: int = DEFAULT_MAX_BYTES) -> Any:
+    """Load a pickle file (plain, .bz2 or .gz) through the policy, at most `max_bytes` decompressed."""
+    return loads_restricted(read_capped(path, max_bytes), str(path), max_bytes)

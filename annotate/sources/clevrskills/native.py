@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from annotate.episode import EpisodeError, check_finite
-from annotate.safe_pickle import ForbiddenPickleError, load_restricted
+from annotate.safe_pickle import ForbiddenPickleError, PickleRefused, load_restricted
 from annotate.video import write_mp4
 
 ACTIONS = "actions.npy"
@@ -204,14 +204,27 @@ def read_episode(folder: str | Path) -> NativeEpisode:
     )
 
 
+# What a trace may take, decompressed: real ClevrSkills and generated traces hold 1-2 KB per step
+# (solver states with a few small arrays), so 64 KB a step is ample and a 2 GiB bomb is not.
+TRACE_BYTES_PER_STEP = 64 << 10
+TRACE_BYTES_BASE = 4 << 20
+
+
+def trace_budget(num_steps: int) -> int:
+    """The most bytes a trace of `num_steps` steps may decompress to (and any array in it take)."""
+    return TRACE_BYTES_BASE + TRACE_BYTES_PER_STEP * num_steps
+
+
 def read_trace(path: Path, num_steps: int) -> list[list[dict[str, Any]]]:
     """The solver trace: one list of solver states (top level first) per action."""
     if not path.exists():
         raise EpisodeError(path, "missing file")
     try:
-        trace = load_restricted(path)
+        trace = load_restricted(path, max_bytes=trace_budget(num_steps))
     except ForbiddenPickleError as exc:
         raise EpisodeError(path, f"refused: forbidden global {exc.module}.{exc.name} in the pickle") from None
+    except PickleRefused as exc:
+        raise EpisodeError(path, f"refused: {exc.reason} (a trace of {num_steps} steps)") from None
     except (pickle.UnpicklingError, EOFError, OSError, ValueError, TypeError, AttributeError, ImportError) as exc:
         raise EpisodeError(path, f"unreadable or truncated pickle ({type(exc).__name__}: {exc})") from None
     if not isinstance(trace, list):
