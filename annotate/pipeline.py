@@ -12,13 +12,11 @@ from __future__ import annotations
 import fcntl
 import hashlib
 import json
-import multiprocessing as mp
 import shutil
 import time
 import traceback
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
@@ -35,6 +33,7 @@ from annotate.episode import AnnotatedEpisode, EpisodeError, EpisodeRef
 from annotate.schema import frame_schema
 from annotate.stats import episode_stats
 from annotate.subset import composition
+from annotate.workers import DEFAULT_MAX_WORKER_MB, map_episodes, out_of_memory_reason
 
 EXIT_OK, EXIT_USAGE, EXIT_REJECTS = 0, 2, 3
 
@@ -111,6 +110,8 @@ def _work(ref: EpisodeRef, spec: SourceSpec, schema: pa.Schema, out: Path) -> di
         sidecar = {"key": ref.key, "signature": ref.signature, "file": exc.file, "reason": exc.reason}
         staging.write_reject(ref.key, sidecar)
         return sidecar | {"status": "rejected"}
+    except MemoryError:  # past the worker's --max-worker-mb: this episode fails alone
+        return _reject(staging, ref, str(ref.path), out_of_memory_reason())
     except Exception as exc:  # a bug or an input we did not foresee: report it, keep going
         sidecar = {"key": ref.key, "signature": ref.signature, "file": str(ref.path),
                    "reason": f"unexpected error {type(exc).__name__}: {exc}",
@@ -122,6 +123,12 @@ def _work(ref: EpisodeRef, spec: SourceSpec, schema: pa.Schema, out: Path) -> di
                "stats": stats, "episode": ep.episode, "seconds": round(time.perf_counter() - start, 4)}
     staging.write_ok(ref.key, table, sidecar)
     return sidecar | {"status": "ok"}
+
+
+def _reject(staging: Staging, ref: EpisodeRef, file: str, reason: str) -> dict[str, Any]:
+    sidecar = {"key": ref.key, "signature": ref.signature, "file": file, "reason": reason}
+    staging.write_reject(ref.key, sidecar)
+    return sidecar | {"status": "rejected"}
 
 
 def _is_ours(out: Path) -> bool:
@@ -182,6 +189,7 @@ def run(
     input_path: Path,
     command: str,
     file_mb: float = 100.0,
+    max_worker_mb: int | None = DEFAULT_MAX_WORKER_MB,
     overwrite: bool = False,
     console: Console | None = None,
     progress: bool = True,
@@ -214,7 +222,8 @@ def run(
             else:
                 pending.append(ref)
         resumed = len(sidecars)
-        _map(spec, schema, out, pending, workers, sidecars, console, progress, total=len(selected), done=resumed)
+        _map(spec, schema, out, pending, workers, max_worker_mb, sidecars, console, progress,
+             total=len(selected), done=resumed)
 
         for r in listing_rejects:
             r.setdefault("stage", "listing")
@@ -254,7 +263,7 @@ def run(
 
 
 def _map(spec: SourceSpec, schema: pa.Schema, out: Path, pending: list[EpisodeRef], workers: int,
-         sidecars: dict[str, dict[str, Any]], console: Console, show: bool, total: int, done: int) -> None:
+         max_worker_mb: int | None, sidecars: dict[str, dict[str, Any]], console: Console, show: bool, total: int, done: int) -> None:
     columns = [TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
                TextColumn("{task.fields[rate]} episodes/s"), TextColumn("rejected {task.fields[rejected]}"),
                TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn()]
@@ -275,21 +284,9 @@ def _map(spec: SourceSpec, schema: pa.Schema, out: Path, pending: list[EpisodeRe
             for ref in pending:
                 finished(_work(ref, spec, schema, out))
             return
-        ctx = mp.get_context("forkserver")
-        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-            inflight = set()
-            queue = iter(pending)
-            for ref in queue:  # keep a bounded number of tasks in flight
-                inflight.add(pool.submit(_work, ref, spec, schema, out))
-                if len(inflight) >= workers * 4:
-                    break
-            while inflight:
-                finished_now, inflight = wait(inflight, return_when=FIRST_COMPLETED)
-                for fut in finished_now:
-                    finished(fut.result())
-                    nxt = next(queue, None)
-                    if nxt is not None:
-                        inflight.add(pool.submit(_work, nxt, spec, schema, out))
+        staging = Staging(out)
+        map_episodes(_work, pending, (spec, schema, out), workers=workers, max_mb=max_worker_mb, done=finished,
+                     died=lambda ref, reason: _reject(staging, ref, str(ref.path), reason))
 
 
 def _summary_of(sidecar: dict[str, Any]) -> dict[str, Any]:

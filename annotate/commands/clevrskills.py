@@ -7,7 +7,8 @@ from typing import Annotated, Optional
 
 import typer
 
-from annotate.commands.common import AxisCm, FileMb, Images, Overwrite, Quiet, SubsetSeed, default_workers, fail, no_episodes, run_or_fail, select_or_fail
+from annotate.commands.common import AxisCm, FileMb, Images, MaxWorkerMb, Overwrite, Quiet, SubsetSeed, default_workers, fail, no_episodes, run_or_fail, select_or_fail
+from annotate.workers import DEFAULT_MAX_WORKER_MB
 
 clevrskills_app = typer.Typer(
     help="Annotate ClevrSkills demos (native traj_* folders) with the oracle's subtasks and motion directions.",
@@ -40,6 +41,7 @@ def clevrskills(
     file_mb: FileMb = 100.0,
     overwrite: Overwrite = False,
     quiet: Quiet = False,
+    max_worker_mb: MaxWorkerMb = DEFAULT_MAX_WORKER_MB,
 ) -> None:
     """Annotate ClevrSkills demos: subtasks from the oracle trace, motion direction, gripper state."""
     if ctx.invoked_subcommand is not None:
@@ -63,5 +65,6 @@ def clevrskills(
     options = source.ClevrSkillsOptions(images=images.value, image_size=image_size, thresholds=thresholds)
     summary = run_or_fail(source.source_spec(options), selected, refs=refs, listing_rejects=listing_rejects,
                           input_path=input_path, out_path=out_path, demos=demos, seed=seed, workers=workers,
-                          file_mb=file_mb, overwrite=overwrite, quiet=quiet)
+                          file_mb=file_mb, overwrite=overwrite, quiet=quiet,
+                          max_worker_mb=max_worker_mb)
     raise typer.Exit(summary.exit_code)

@@ -25,6 +25,11 @@ AxisCm = Annotated[float, typer.Option("--axis-cm", help="An axis gets a word (f
 FileMb = Annotated[float, typer.Option("--file-mb", help="Start a new data file once one passes this size (LeRobot's data_files_size_in_mb).")]
 Overwrite = Annotated[bool, typer.Option("--overwrite/--no-overwrite", help="Replace a dataset already in --out.")]
 Quiet = Annotated[bool, typer.Option("--quiet/--no-quiet", help="No progress bar.")]
+MaxWorkerMb = Annotated[int, typer.Option(
+    "--max-worker-mb",
+    help="Memory limit of each worker process (heap, MiB; 0: none). An episode that needs more is rejected "
+         "alone, the rest annotated. Applies with --workers 2 or more.")]
+MIN_WORKER_MB = 256
 
 
 class Images(str, Enum):
@@ -63,16 +68,19 @@ def select_or_fail(refs: list[EpisodeRef], demos: int | None, seed: int, input_p
 
 def run_or_fail(spec: SourceSpec, selected: list[EpisodeRef], *, refs: list[EpisodeRef],
                 listing_rejects: list[dict[str, str]], input_path: Path, out_path: Path, demos: int | None,
-                seed: int, workers: int, file_mb: float, overwrite: bool, quiet: bool) -> RunSummary:
+                seed: int, workers: int, file_mb: float, overwrite: bool, quiet: bool,
+                max_worker_mb: int) -> RunSummary:
     """Run the pipeline for a source command, print the summary, and return it (usage errors exit 2)."""
     from annotate.pipeline import UsageError, print_summary, run
 
+    if max_worker_mb and max_worker_mb < MIN_WORKER_MB:
+        fail(f"--max-worker-mb {max_worker_mb} is too small for a worker to start; give at least {MIN_WORKER_MB}, or 0 for no limit")
     try:
         summary = run(
             spec, selected, out_path, workers=workers, listed=len(refs) + len(listing_rejects),
             listing_rejects=listing_rejects, selection={"demos": demos, "seed": seed}, input_path=input_path,
             command=shlex.join(["annotate", *sys.argv[1:]]), file_mb=file_mb, overwrite=overwrite,
-            console=console, progress=not quiet,
+            max_worker_mb=max_worker_mb or None, console=console, progress=not quiet,
         )
     except UsageError as exc:
         fail(str(exc))

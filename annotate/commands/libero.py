@@ -8,7 +8,8 @@ from typing import Annotated, Optional
 
 import typer
 
-from annotate.commands.common import AxisCm, FileMb, Images, Overwrite, Quiet, SubsetSeed, console, default_workers, fail, no_episodes, run_or_fail, select_or_fail
+from annotate.commands.common import AxisCm, FileMb, Images, MaxWorkerMb, Overwrite, Quiet, SubsetSeed, console, default_workers, fail, no_episodes, run_or_fail, select_or_fail
+from annotate.workers import DEFAULT_MAX_WORKER_MB
 from annotate.llm.cli_options import (LLM, LLMBackend, LLMCache, LLMConcurrency, LLMContextTokens, LLMMaxAttempts,
                                       LLMRetries, LLMTimeout, LLMUrl)
 from annotate.sources.libero.orientation import Orientation
@@ -75,6 +76,7 @@ def libero(
     file_mb: FileMb = 100.0,
     overwrite: Overwrite = False,
     quiet: Quiet = False,
+    max_worker_mb: MaxWorkerMb = DEFAULT_MAX_WORKER_MB,
 ) -> None:
     """Annotate LIBERO demos: simulator replay for boxes and gripper pixels, grounded plan, the paper's CoT."""
     if ctx.invoked_subcommand is not None:
@@ -127,7 +129,8 @@ def libero(
             plan_ahead(planner, selected, options, console, show=not quiet)
     summary = run_or_fail(source.source_spec(options), selected, refs=refs, listing_rejects=listing_rejects,
                           input_path=input_path, out_path=out_path, demos=demos, seed=seed, workers=workers,
-                          file_mb=file_mb, overwrite=overwrite, quiet=quiet)
+                          file_mb=file_mb, overwrite=overwrite, quiet=quiet,
+                          max_worker_mb=max_worker_mb)
     if planner is not None:
         st = planner.stats
         console.print(f"  LLM {planner.client.model} ({planner.client.backend}): {st.model_calls} model calls, "

@@ -8,7 +8,8 @@ from typing import Annotated, Optional
 
 import typer
 
-from annotate.commands.common import AxisCm, FileMb, Images, Overwrite, Quiet, SubsetSeed, console, default_workers, fail, no_episodes, run_or_fail, select_or_fail
+from annotate.commands.common import AxisCm, FileMb, Images, MaxWorkerMb, Overwrite, Quiet, SubsetSeed, console, default_workers, fail, no_episodes, run_or_fail, select_or_fail
+from annotate.workers import DEFAULT_MAX_WORKER_MB
 
 SAMPLE_DATASETS = ("lerobot_v3", "plain")
 
@@ -81,6 +82,7 @@ def teleop(
     file_mb: FileMb = 100.0,
     overwrite: Overwrite = False,
     quiet: Quiet = False,
+    max_worker_mb: MaxWorkerMb = DEFAULT_MAX_WORKER_MB,
 ) -> None:
     """Annotate teleop demos: 10 Hz steps, [dx, dphi, gripper] actions, gripper keyframes, subtasks and motion."""
     if ctx.invoked_subcommand is not None:
@@ -110,7 +112,8 @@ def teleop(
     except ValueError as exc:
         fail(str(exc))
     specs = {"timestamp": timestamp, "position": position, "orientation": orientation, "gripper": gripper}
-    common = dict(demos=demos, seed=seed, workers=workers, file_mb=file_mb, overwrite=overwrite, quiet=quiet)
+    common = dict(demos=demos, seed=seed, workers=workers, file_mb=file_mb, overwrite=overwrite, quiet=quiet,
+                          max_worker_mb=max_worker_mb)
     if input is None:
         samples = resource_dir("data_samples") / "teleop"
         base = (out or Path("annotations") / "teleop").resolve()
@@ -120,7 +123,7 @@ def teleop(
 
 
 def _annotate_one(input_path: Path, out_path: Path, specs: dict[str, str | None], settings: dict, *, demos: int | None,
-                  seed: int, workers: int, file_mb: float, overwrite: bool, quiet: bool) -> int:
+                  seed: int, workers: int, file_mb: float, overwrite: bool, quiet: bool, max_worker_mb: int) -> int:
     """Annotate one input into one dataset; returns the exit status."""
     from annotate.sources.teleop import source
     from annotate.sources.teleop.columns import ColumnError
@@ -146,6 +149,7 @@ def _annotate_one(input_path: Path, out_path: Path, specs: dict[str, str | None]
     selected = select_or_fail(refs, demos, seed, input_path)
     summary = run_or_fail(source.source_spec(options), selected, refs=refs, listing_rejects=listing_rejects,
                           input_path=input_path, out_path=out_path, demos=demos, seed=seed, workers=workers,
-                          file_mb=file_mb, overwrite=overwrite, quiet=quiet)
+                          file_mb=file_mb, overwrite=overwrite, quiet=quiet,
+                          max_worker_mb=max_worker_mb)
     print_teleop_summary(filtered_counts(out_path), layout.kind, options, console)
     return summary.exit_code
