@@ -16,14 +16,37 @@ from av.video.reformatter import Interpolation
 from PIL import Image
 
 JPEG_QUALITY = 90
+# The largest frame a camera stream may declare: 4K cameras fit (8.3 MP); a file that declares
+# more is refused before a frame is decoded, since one decoded frame would cost 3 bytes a pixel.
+MAX_FRAME_PIXELS = 4096 * 4096
+
+
+class FrameTooLarge(ValueError):
+    """A video or image declares frames larger than MAX_FRAME_PIXELS."""
+
+
+def check_frame_size(width: int, height: int, what: str = "video") -> None:
+    if width <= 0 or height <= 0 or width * height > MAX_FRAME_PIXELS:
+        raise FrameTooLarge(f"{what} declares {width}x{height} frames, more than the {MAX_FRAME_PIXELS:,} pixels "
+                            "a camera frame may have")
+
+
+def video_stream(container: "av.container.InputContainer") -> "av.video.stream.VideoStream":
+    """The first video stream of an opened file, its declared frame size checked."""
+    if not container.streams.video:
+        raise ValueError("no video stream in the file")
+    stream = container.streams.video[0]
+    check_frame_size(stream.codec_context.width, stream.codec_context.height)
+    return stream
 
 
 def decode_frames(path: str | Path, size: int | None = None) -> Iterator[np.ndarray]:
     """RGB uint8 frames (H, W, 3) of a video, resized to size x size when `size` is given."""
     with av.open(str(path)) as container:
-        stream = container.streams.video[0]
+        stream = video_stream(container)
         stream.thread_type = "AUTO"
         for frame in container.decode(stream):
+            check_frame_size(frame.width, frame.height)  # a stream may change size mid-file
             if size is None:
                 yield frame.to_ndarray(format="rgb24")
             else:

@@ -15,6 +15,7 @@ from __future__ import annotations
 import bz2
 import hashlib
 import json
+import math
 import os
 import pickle
 import shutil
@@ -147,10 +148,39 @@ def read_json(path: Path) -> dict[str, Any]:
     return value
 
 
-def _load_npy(folder: Path, rel: str) -> np.ndarray:
+def npy_header(path: Path) -> tuple[tuple[int, ...], np.dtype, int]:
+    """(shape, dtype, data offset) from a .npy header, reading nothing else."""
+    with open(path, "rb") as fh:
+        version = np.lib.format.read_magic(fh)
+        if version == (1, 0):
+            shape, _, dtype = np.lib.format.read_array_header_1_0(fh)
+        elif version == (2, 0):
+            shape, _, dtype = np.lib.format.read_array_header_2_0(fh)
+        else:
+            shape, _, dtype = np.lib.format._read_array_header(fh, version)
+        return tuple(shape), dtype, fh.tell()
+
+
+def _load_npy(folder: Path, rel: str, rows: int | None = None, what: str = "") -> np.ndarray:
+    """A numeric .npy array whose header is checked before anything is allocated: numbers only
+    (no pickled objects), the data the shape declares present in full, and, when the episode's
+    length is known, `rows` rows. A 128-byte file declaring (10**9, 7) costs nothing."""
     path = folder / rel
     if not path.exists():
         raise EpisodeError(path, "missing file")
+    try:
+        shape, dtype, offset = npy_header(path)
+    except (ValueError, OSError, EOFError, SyntaxError) as exc:
+        raise EpisodeError(path, f"unreadable or truncated .npy array ({exc})") from None
+    if dtype.hasobject or dtype.kind not in "biuf" or dtype.fields is not None:
+        raise EpisodeError(path, f"holds {dtype} values; expected a plain numeric or boolean array")
+    declared = math.prod(shape) * dtype.itemsize
+    held = path.stat().st_size - offset
+    if declared != held:
+        raise EpisodeError(path, f"unreadable or truncated .npy array: its header declares shape {shape} of {dtype} "
+                                 f"({declared:,} bytes) but the file holds {held:,} bytes of data")
+    if rows is not None and (not shape or shape[0] != rows):
+        raise EpisodeError(path, f"has shape {shape}, expected {rows} rows ({what})")
     try:
         return np.load(path, allow_pickle=False)
     except (ValueError, OSError, EOFError) as exc:
@@ -181,16 +211,16 @@ def read_episode(folder: str | Path) -> NativeEpisode:
     if t == 0:
         raise EpisodeError(folder / ACTIONS, "zero-step episode (no actions)")
     obs_rows = f"T+1 observation rows, T = {t} from {ACTIONS}"
-    ee_pose = _load_npy(folder, EE_POSE)
+    ee_pose = _load_npy(folder, EE_POSE, t + 1, obs_rows)
     _expect_rows(folder, EE_POSE, ee_pose, t + 1, 7, obs_rows)
-    vacuum_on = _flat(_load_npy(folder, VACUUM_ON))
+    vacuum_on = _flat(_load_npy(folder, VACUUM_ON, t + 1, obs_rows))
     _expect_rows(folder, VACUUM_ON, vacuum_on, t + 1, None, obs_rows)
-    grasping = _flat(_load_npy(folder, VACUUM_GRASPING))
+    grasping = _flat(_load_npy(folder, VACUUM_GRASPING, t + 1, obs_rows))
     _expect_rows(folder, VACUUM_GRASPING, grasping, t + 1, None, obs_rows)
-    ready = _load_npy(folder, VACUUM_READY)
+    ready = _load_npy(folder, VACUUM_READY, t + 1, obs_rows)
     ready = ready.reshape(-1, 1) if ready.ndim == 1 else ready
     _expect_rows(folder, VACUUM_READY, ready, t + 1, -1, obs_rows)
-    success = _flat(_load_npy(folder, SUCCESS))
+    success = _flat(_load_npy(folder, SUCCESS, t, f"one per action, T = {t}"))
     _expect_rows(folder, SUCCESS, success, t, None, f"one per action, T = {t}")
     check_finite("end-effector pose", folder / EE_POSE, ee_pose)
     check_finite("actions", folder / ACTIONS, actions)

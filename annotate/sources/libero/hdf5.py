@@ -21,6 +21,7 @@ no-op actions removed, only successes, no `data.attrs`). Nothing here relies on 
 from __future__ import annotations
 
 import json
+import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,6 +36,10 @@ from annotate.subset import natural_key
 ORIGINAL, OPENVLA = "original", "openvla"
 BASE_IMAGES = "obs/agentview_rgb"
 WRIST_IMAGES = "obs/eye_in_hand_rgb"
+# LIBERO renders 128 px (original release) or 256 px (OpenVLA) frames; a file that declares larger
+# ones is refused before a frame is read (one demo of 3400 px frames would take gigabytes).
+MAX_IMAGE_SIDE = 512
+MAX_STATE_WIDTH = 4096  # 1 + nq + nv of a LIBERO scene is about 100
 PER_STEP = ("actions", "states", "robot_states", "rewards", "dones", BASE_IMAGES, WRIST_IMAGES,
             "obs/ee_pos", "obs/ee_ori", "obs/ee_states", "obs/gripper_states", "obs/joint_states")
 
@@ -98,11 +103,47 @@ def open_file(path: Path) -> DemoFile:
             raise EpisodeError(path, "no data/demo_* groups")
         attrs = {k: _attr(v) for k, v in data.attrs.items()}
         lengths = {k: int(data[k]["actions"].shape[0]) if "actions" in data[k] else 0 for k in demos}
-        size = None
-        images = data[demos[0]].get(BASE_IMAGES)
-        if isinstance(images, h5py.Dataset) and images.ndim == 4:
-            size = int(images.shape[1])
+        size = None  # from the first demo whose frames are usable: a lying demo must not set the run's size
+        for k in demos:
+            images = data[k].get(BASE_IMAGES)
+            if _image_problem(images) is None and images.shape[0] == lengths[k]:
+                size = int(images.shape[1])
+                break
     return DemoFile(path, demos, lengths, attrs, size, ORIGINAL if attrs else OPENVLA)
+
+
+def _declared_ok(ds: h5py.Dataset) -> str | None:
+    """Why a dataset cannot be read safely, or None: it must hold what it declares (no unwritten
+    chunks, which read as fill values of any size) and live in this file (no external or
+    virtual storage, which would read other files)."""
+    if ds.is_virtual or ds.external:
+        return "stores its data outside this file (external or virtual dataset)"
+    if ds.size == 0:
+        return None
+    if ds.chunks is None:
+        if ds.id.get_storage_size() < ds.size * ds.dtype.itemsize:
+            return f"declares shape {ds.shape} but holds less data than that (never written)"
+        return None
+    want = math.prod(math.ceil(n / c) for n, c in zip(ds.shape, ds.chunks))
+    have = ds.id.get_num_chunks()
+    if have < want:
+        return f"declares shape {ds.shape} but stores only {have} of its {want} chunks (data it never wrote)"
+    return None
+
+
+def _image_problem(ds: object, expected_side: int | None = None) -> str | None:
+    """Why an image dataset's declared shape is unusable, from its metadata alone."""
+    if not isinstance(ds, h5py.Dataset):
+        return "is not a dataset"
+    shape = ds.shape
+    if ds.dtype != np.uint8 or len(shape) != 4 or shape[3] != 3 or shape[1] != shape[2]:
+        return f"is {ds.dtype} {shape}, expected uint8 (T, H, H, 3)"
+    if shape[1] > MAX_IMAGE_SIDE:
+        return f"declares {shape[1]}x{shape[2]} frames, larger than LIBERO's (at most {MAX_IMAGE_SIDE} px)"
+    if expected_side is not None and shape[1] != expected_side:
+        return (f"stores {shape[1]} px frames, the run writes {expected_side} px "
+                "(annotate files of one size per --out)")
+    return _declared_ok(ds)
 
 
 def problem_info(attrs: dict[str, Any]) -> dict[str, Any]:
@@ -116,8 +157,9 @@ def problem_info(attrs: dict[str, Any]) -> dict[str, Any]:
     return {}
 
 
-def read_demo(path: Path, key: str, images: bool = True) -> Demo:
-    """One demo, checked: required keys, one length for every per-step array, finite values."""
+def read_demo(path: Path, key: str, images: bool = True, image_size: int | None = None) -> Demo:
+    """One demo, checked: required keys, one length for every per-step array, finite values.
+    Declared shapes (and `image_size`, the run's frame side) are checked before anything is read."""
     path = Path(path)
     where = f"{path}"
     with _open(path) as f:
@@ -133,6 +175,21 @@ def read_demo(path: Path, key: str, images: bool = True) -> Demo:
         if len(set(lengths.values())) > 1:
             listing = ", ".join(f"{k} {n}" for k, n in lengths.items())
             raise EpisodeError(where, f"data/{key}: per-step arrays have different lengths ({listing})")
+        for name in PER_STEP:
+            ds = group.get(name)
+            problem = _declared_ok(ds) if isinstance(ds, h5py.Dataset) else None
+            if problem:
+                raise EpisodeError(where, f"data/{key}/{name} {problem}")
+        if group["actions"].ndim != 2 or group["actions"].shape[1] != 7:
+            raise EpisodeError(where, f"data/{key}/actions has shape {group['actions'].shape}, expected (T, 7)")
+        if group["states"].ndim != 2 or group["states"].shape[1] > MAX_STATE_WIDTH:
+            raise EpisodeError(where, f"data/{key}/states has shape {group['states'].shape}, expected (T, 1+nq+nv)")
+        if images:
+            for name in (BASE_IMAGES, WRIST_IMAGES):
+                ds = group.get(name)
+                problem = _image_problem(ds, image_size) if name == BASE_IMAGES or ds is not None else None
+                if problem:
+                    raise EpisodeError(where, f"data/{key}/{name} {problem}")
         actions = np.asarray(group["actions"][()], dtype=np.float64)
         states = np.asarray(group["states"][()], dtype=np.float64)
         if actions.ndim != 2 or actions.shape[1] != 7:
@@ -160,6 +217,9 @@ def read_demo(path: Path, key: str, images: bool = True) -> Demo:
 
 
 def _images(group: h5py.Group, name: str, key: str, where: str) -> np.ndarray:
+    problem = _image_problem(group[name])
+    if problem:
+        raise EpisodeError(where, f"data/{key}/{name} {problem}")
     arr = group[name][()]
     if arr.dtype != np.uint8 or arr.ndim != 4 or arr.shape[3] != 3 or arr.shape[1] != arr.shape[2]:
         raise EpisodeError(where, f"data/{key}/{name} is {arr.dtype} {arr.shape}, expected uint8 (T, H, H, 3)")

@@ -201,7 +201,7 @@ def replay_episode(ref: EpisodeRef, options: LiberoOptions) -> ReplayedEpisode:
     listing = hdf5.open_file(path)
     resolved = tasks.resolve(path, listing.attrs, options.suite)
     with_images = options.images == "jpeg"
-    demo = hdf5.read_demo(path, demo_key, images=with_images)
+    demo = hdf5.read_demo(path, demo_key, images=with_images, image_size=options.image_size if with_images else None)
     if with_images and demo.agentview is not None and demo.agentview.shape[1] != options.image_size:
         raise EpisodeError(path, f"data/{demo_key} stores {demo.agentview.shape[1]} px frames, the run writes "
                                  f"{options.image_size} px (annotate files of one size per --out)")

@@ -18,7 +18,7 @@ from av.video.reformatter import Interpolation
 from PIL import Image
 
 from annotate.episode import EpisodeError
-from annotate.video import jpeg_bytes
+from annotate.video import check_frame_size, jpeg_bytes, video_stream
 
 
 def video_frames_at(path: Path, times_s: np.ndarray, size: int | None, tolerance_s: float) -> list[bytes]:
@@ -34,7 +34,7 @@ def video_frames_at(path: Path, times_s: np.ndarray, size: int | None, tolerance
     out: list[bytes] = []
     try:
         with av.open(str(path)) as container:
-            stream = container.streams.video[0]
+            stream = video_stream(container)
             stream.thread_type = "AUTO"
             start = max(float(times[0]) - 1.0, 0.0)
             if start > 0 and stream.time_base is not None:
@@ -67,6 +67,7 @@ def video_frames_at(path: Path, times_s: np.ndarray, size: int | None, tolerance
 
 
 def _jpeg_of_frame(frame: av.VideoFrame, size: int | None) -> bytes:
+    check_frame_size(frame.width, frame.height)
     if size is None:
         return jpeg_bytes(frame.to_ndarray(format="rgb24"))
     return jpeg_bytes(frame.reformat(width=size, height=size, format="rgb24", interpolation=Interpolation.AREA).to_ndarray())
@@ -76,6 +77,7 @@ def image_bytes_to_jpeg(data: bytes, size: int, where: Path) -> bytes:
     """A stored image (PNG / JPEG bytes, LeRobot's struct{bytes, path}) resized to a JPEG."""
     try:
         with Image.open(io.BytesIO(data)) as im:
+            check_frame_size(*im.size, what="image")  # from the header, before decoding
             rgb = im.convert("RGB").resize((size, size), Image.Resampling.BOX)
             return jpeg_bytes(np.asarray(rgb))
     except Exception as exc:
@@ -91,7 +93,7 @@ def video_frames_by_index(path: Path, indices: np.ndarray, size: int | None) -> 
     j = 0
     try:
         with av.open(str(path)) as container:
-            stream = container.streams.video[0]
+            stream = video_stream(container)
             stream.thread_type = "AUTO"
             for i, frame in enumerate(container.decode(stream)):
                 if j == len(wanted):
