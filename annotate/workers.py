@@ -26,7 +26,10 @@ from typing import Any
 
 from annotate.episode import EpisodeRef
 
-DEFAULT_MAX_WORKER_MB = 4096
+# LIBERO workers (MuJoCo + Mesa) reach 4.4 GB of heap and anonymous mappings, mostly reserved, not
+# touched; below about that, GL context creation fails with GL_OUT_OF_MEMORY. 16 GiB leaves room for
+# the simulators and still stops any allocation a bomb asks for (8 GiB arrays, 56 GB .npy headers).
+DEFAULT_MAX_WORKER_MB = 16384
 
 _limit_mb: int | None = None  # this process's limit, once limit_memory ran in it
 
