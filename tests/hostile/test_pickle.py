@@ -10,6 +10,7 @@ import os
 import pickle
 import pickletools
 import struct
+import warnings
 
 import numpy as np
 import pytest
@@ -300,3 +301,29 @@ def _one(monkeypatch_data: bytes, reached: dict[str, int]) -> None:
             guard_method is not None and guard_method.__name__ in _GUARD_METHODS
             and isinstance(value.__self__, safe_pickle._Guards)), value
     assert not os.path.exists(MARKER)
+
+
+NUMPY1_FILES = sorted(glob.glob(os.path.join(os.path.dirname(__file__), "data", "trace_numpy1.26.4_protocol*.pickle")))
+
+
+@pytest.mark.filterwarnings("ignore:numpy.core is deprecated:DeprecationWarning")  # the unrestricted reference load
+@pytest.mark.parametrize("path", NUMPY1_FILES, ids=os.path.basename)
+def test_traces_written_by_numpy_1_26_load(path):
+    """Files pickled by a real numpy 1.26.4 (names under numpy.core; see data/): they load, and
+    to the same values the unrestricted unpickler gives."""
+    assert len(NUMPY1_FILES) == 3
+    with open(path, "rb") as fh:
+        data = fh.read()
+    assert b"numpy.core" in data
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # never imports the deprecated numpy.core shim on numpy 2
+        got = load_restricted(path)
+    want = pickle.loads(data)
+    state, ref = got[0][0], want[0][0]
+    assert set(state) == set(ref)
+    for k, v in ref.items():
+        if isinstance(v, np.ndarray):
+            assert state[k].dtype == v.dtype and state[k].flags.f_contiguous == v.flags.f_contiguous
+            assert state[k].tolist() == v.tolist()
+        else:
+            assert state[k] == v and type(state[k]) is type(v)
