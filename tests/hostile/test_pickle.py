@@ -306,7 +306,7 @@ def _one(monkeypatch_data: bytes, reached: dict[str, int]) -> None:
 NUMPY1_FILES = sorted(glob.glob(os.path.join(os.path.dirname(__file__), "data", "trace_numpy1.26.4_protocol*.pickle")))
 
 
-@pytest.mark.filterwarnings("ignore:numpy.core is deprecated:DeprecationWarning")  # the unrestricted reference load
+@pytest.mark.filterwarnings("ignore:numpy.core:DeprecationWarning")  # only the unrestricted reference load warns
 @pytest.mark.parametrize("path", NUMPY1_FILES, ids=os.path.basename)
 def test_traces_written_by_numpy_1_26_load(path):
     """Files pickled by a real numpy 1.26.4 (names under numpy.core; see data/): they load, and
