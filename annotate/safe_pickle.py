@@ -16,9 +16,14 @@ code execution, all three together for memory:
    attributes on our own guard functions). Memo indices must be the sequential ones a real
    pickler writes (the C unpickler preallocates up to a PUT's index: a 10-byte file could ask
    for 32 GB).
-3. Sizes. Callables that allocate (bytes, bytearray, numpy's array and scalar constructors) are
-   guards that check the size against `max_bytes` before they run; the caller sets `max_bytes`
-   from what the episode can need.
+3. Sizes. Every callable is a guard that charges what it will allocate (bytes(n), numpy's
+   array and scalar constructors, copies of containers per element) to one budget for the whole
+   file, `max_bytes`, before it runs; the caller sets `max_bytes` from what the episode can need.
+   Object dtypes are refused (an object array's state is a list copied at every BUILD, and a
+   memoised list can feed any number of them); numeric arrays reference their pickled bytes.
+4. Shape of the result. Containers nested deeper than MAX_DEPTH, cycles, and shared references
+   that unfold into a huge tree (a list holding the same list twice, sixty levels deep) are
+   refused after loading, in one pass that measures each container once.
 
 Everything a refusal raises is a `PickleRefused` naming the file; nothing of it was executed.
 """
@@ -94,12 +99,34 @@ class _Guards:
     """The allocating callables, each checking its size against the load's budget first."""
 
     def __init__(self, path: str, max_bytes: int) -> None:
-        self.path, self.max_bytes = path, max_bytes
+        self.path, self.max_bytes, self.spent = path, max_bytes, 0
 
     def _check(self, nbytes: int, what: str) -> None:
-        if nbytes > self.max_bytes:
-            raise PickleRefused(self.path, f"{what} would allocate {nbytes:,} bytes, over the limit of "
-                                           f"{self.max_bytes:,} for this file")
+        """Charge `nbytes` to the load: the budget is for all calls together, since a memoised
+        argument can be passed to any number of them."""
+        self.spent += nbytes
+        if nbytes > self.max_bytes or self.spent > self.max_bytes:
+            raise PickleRefused(self.path, f"{what} would allocate {nbytes:,} bytes ({self.spent:,} in all), over "
+                                           f"the limit of {self.max_bytes:,} for this file")
+
+    def _charge_args(self, fn: Any, args: tuple[Any, ...]) -> None:
+        cost = 64
+        for a in args:
+            if isinstance(a, np.ndarray):
+                cost += a.size * 64  # iterating an array makes one scalar object per element
+            elif isinstance(a, (str, bytes, bytearray, list, tuple, set, frozenset, dict)):
+                cost += len(a) * (1 if isinstance(a, (str, bytes, bytearray)) else 64)
+            elif isinstance(a, int) and not isinstance(a, bool) and fn in (bytes, bytearray):
+                cost += max(a, 0)
+        self._check(cost, f"{fn.__name__}(...)")
+
+    def _plain(self, fn: Any) -> Callable[..., Any]:
+        def call(*args: Any) -> Any:
+            self._charge_args(fn, args)
+            return fn(*args)
+
+        call.__name__ = f"{fn.__name__}_"
+        return call
 
     def _count(self, shape: Any, what: str) -> int:
         dims = (shape,) if isinstance(shape, int) else tuple(shape)
@@ -109,21 +136,41 @@ class _Guards:
             raise PickleRefused(self.path, f"{what} has {len(dims)} dimensions")
         return math.prod(int(d) for d in dims)
 
-    def _dtype(self, dtype: Any, what: str) -> np.dtype:
+    def _dtype(self, dtype: Any, what: str, array: bool = False) -> np.dtype:
         if not isinstance(dtype, np.dtype):
             raise PickleRefused(self.path, f"{what} needs a numpy dtype, found {type(dtype).__name__}")
+        if array and dtype.hasobject:
+            # An object array's state is a list copied pointer by pointer at every BUILD, and a
+            # memoised list can be reused by any number of them; traces hold numeric arrays only.
+            raise PickleRefused(self.path, f"{what}: arrays of Python objects ({dtype}) are not allowed in a trace")
         self._check(dtype.itemsize, f"{what} dtype {dtype}")
         return dtype
 
     def bytes_(self, *args: Any) -> bytes:
         if args and isinstance(args[0], int):
             self._check(args[0], "bytes(n)")
+        else:
+            self._charge_args(bytes, args)
         return bytes(*args)
 
     def bytearray_(self, *args: Any) -> bytearray:
         if args and isinstance(args[0], int):
             self._check(args[0], "bytearray(n)")
+        else:
+            self._charge_args(bytearray, args)
         return bytearray(*args)
+
+    # Constructors that copy their argument (set(list), tuple(array), ...), charged per element.
+    def set_(self, *a: Any) -> Any: return self._plain(set)(*a)  # noqa: E704
+    def frozenset_(self, *a: Any) -> Any: return self._plain(frozenset)(*a)  # noqa: E704
+    def list_(self, *a: Any) -> Any: return self._plain(list)(*a)  # noqa: E704
+    def tuple_(self, *a: Any) -> Any: return self._plain(tuple)(*a)  # noqa: E704
+    def dict_(self, *a: Any) -> Any: return self._plain(dict)(*a)  # noqa: E704
+    def str_(self, *a: Any) -> Any: return self._plain(str)(*a)  # noqa: E704
+    def int_(self, *a: Any) -> Any: return self._plain(int)(*a)  # noqa: E704
+    def float_(self, *a: Any) -> Any: return self._plain(float)(*a)  # noqa: E704
+    def complex_(self, *a: Any) -> Any: return self._plain(complex)(*a)  # noqa: E704
+    def bool_(self, *a: Any) -> Any: return self._plain(bool)(*a)  # noqa: E704
 
     def encode(self, obj: Any, encoding: str = "utf-8", errors: str = "strict") -> bytes:
         # Protocol-2 numpy pickles carry array buffers as latin-1 text; no other codec is needed.
@@ -135,7 +182,7 @@ class _Guards:
         if subtype is not np.ndarray:
             raise PickleRefused(self.path, f"_reconstruct of {getattr(subtype, '__name__', subtype)!r} (only numpy.ndarray)")
         dtype = np.dtype(dtype) if isinstance(dtype, (bytes, str)) and len(dtype) <= 8 else dtype
-        dtype = self._dtype(dtype, "_reconstruct")
+        dtype = self._dtype(dtype, "_reconstruct", array=True)
         self._check(_bytes_of(self._count(shape, "_reconstruct"), dtype.itemsize), "an array")
         return _multiarray._reconstruct(subtype, shape, dtype)
 
@@ -144,7 +191,7 @@ class _Guards:
         return _multiarray.scalar(dtype, *args)
 
     def frombuffer(self, buf: Any, dtype: Any, shape: Any, order: Any) -> np.ndarray:
-        dtype = self._dtype(dtype, "_frombuffer")
+        dtype = self._dtype(dtype, "_frombuffer", array=True)
         self._check(_bytes_of(self._count(shape, "_frombuffer"), dtype.itemsize), "an array")
         return _numeric._frombuffer(buf, dtype, shape, order)
 
@@ -152,15 +199,15 @@ class _Guards:
         if not isinstance(obj, str) or len(obj) > 16:  # numpy pickles dtypes by their short code ('f8', 'O8', 'V12', 'U5')
             raise PickleRefused(self.path, f"numpy.dtype({obj!r}) (dtypes are pickled by their short type code)")
         out = np.dtype(obj, align=bool(align), copy=bool(copy))
-        return self._dtype(out, "numpy.dtype")
+        # numpy pickles an object array's dtype as dtype('O8'); refusing it here refuses the array
+        # (and any structured dtype with an object field, whose fields are built the same way).
+        return self._dtype(out, "numpy.dtype", array=True)
 
 
 # Values a pickle may name and REDUCE may call, by exact pair; the guard's method name, or the object.
 _CALLABLE: dict[tuple[str, str], str | Any] = {
-    ("builtins", "set"): set, ("builtins", "frozenset"): frozenset, ("builtins", "complex"): complex,
-    ("builtins", "list"): list, ("builtins", "tuple"): tuple, ("builtins", "dict"): dict,
-    ("builtins", "int"): int, ("builtins", "float"): float, ("builtins", "str"): str, ("builtins", "bool"): bool,
-    ("builtins", "bytes"): "bytes_", ("builtins", "bytearray"): "bytearray_",
+    **{("builtins", n): f"{n}_" for n in ("set", "frozenset", "complex", "list", "tuple", "dict", "int", "float",
+                                          "str", "bool", "bytes", "bytearray")},
     ("_codecs", "encode"): "encode", ("numpy", "dtype"): "dtype",
     **{(f"numpy.{core}.multiarray", "_reconstruct"): "reconstruct" for core in ("core", "_core")},
     **{(f"numpy.{core}.multiarray", "scalar"): "scalar" for core in ("core", "_core")},
@@ -299,17 +346,47 @@ class _RestrictedUnpickler(pickle.Unpickler):
         raise PickleRefused(self._path, "refused persistent id")
 
 
-def _check_depth(value: Any, path: str) -> None:
-    """Deeply nested containers load fine but crash later consumers with RecursionError."""
-    stack = [(value, 1)]
+MAX_NODES_PER_BYTE = 4  # the unfolded tree a pickle may describe, per byte of budget
+
+
+def _check_shape(value: Any, path: str, max_bytes: int) -> None:
+    """Refuse values that are cheap to load but ruin whoever walks them: containers nested deeper
+    than MAX_DEPTH (RecursionError later), or shared references that unfold into a huge tree (a
+    list holding the same list twice, sixty times over, is 2**60 elements to repr, compare or
+    copy). One pass, each container measured once: its depth and its unfolded size."""
+    limit = max_bytes * MAX_NODES_PER_BYTE
+    measured: dict[int, tuple[int, int]] = {}  # id -> (depth, unfolded nodes)
+    keep: list[Any] = []  # holds measured objects alive so their ids stay unique
+
+    def children(v: Any) -> list[Any]:
+        if isinstance(v, dict):
+            return [*v.keys(), *v.values()]
+        return list(v)
+
+    stack: list[tuple[Any, bool]] = [(value, False)]
     while stack:
-        v, depth = stack.pop()
+        v, expanded = stack.pop()
+        if not isinstance(v, (dict, list, tuple, set, frozenset)) or id(v) in measured and not expanded:
+            continue
+        kids = children(v)
+        if not expanded:
+            measured[id(v)] = (-1, 0)  # in progress
+            keep.append(v)
+            stack.append((v, True))
+            stack.extend((k, False) for k in kids)
+            continue
+        depth, nodes = 1, 1 + len(kids)
+        for k in kids:
+            if isinstance(k, (dict, list, tuple, set, frozenset)):
+                d, n = measured[id(k)]
+                if d < 0:
+                    raise PickleRefused(path, "a container that contains itself (a cycle)")
+                depth, nodes = max(depth, d + 1), nodes + n
         if depth > MAX_DEPTH:
             raise PickleRefused(path, f"containers nested deeper than {MAX_DEPTH} levels")
-        if isinstance(v, dict):
-            stack.extend((x, depth + 1) for x in (*v.keys(), *v.values()))
-        elif isinstance(v, (list, tuple, set, frozenset)):
-            stack.extend((x, depth + 1) for x in v)
+        if nodes > limit:
+            raise PickleRefused(path, f"shared references unfold into more than {limit:,} elements")
+        measured[id(v)] = (depth, nodes)
 
 
 def read_capped(path: str | Path, max_bytes: int) -> bytes:
@@ -335,7 +412,7 @@ def loads_restricted(data: bytes, path: str = "<bytes>", max_bytes: int = DEFAUL
         raise PickleRefused(path, f"{len(data):,} bytes of pickle, over the limit of {max_bytes:,}")
     _prescan(data, path)
     value = _RestrictedUnpickler(io.BytesIO(data), path, _Guards(path, max_bytes)).load()
-    _check_depth(value, path)
+    _check_shape(value, path, max_bytes)
     return value
 
 

@@ -141,6 +141,35 @@ def test_deep_nesting_is_refused_not_a_crash():
         loads_restricted(payload, "t.pkl")
 
 
+def test_shared_references_that_unfold_exponentially_are_refused():
+    # L0 = [None]; Li = [Li-1, Li-1]: 61 levels, 2**60 elements for repr, == or deepcopy.
+    payload = b"\x80\x04](N" + b"e\x94"  # memo 0 = [None]
+    for i in range(40):
+        payload += b"](h" + bytes([i]) + b"h" + bytes([i]) + b"e\x94"
+    with pytest.raises(PickleRefused, match="unfold into more than"):
+        loads_restricted(payload + b".", "t.pkl", max_bytes=1 << 20)
+
+
+def test_cycles_are_refused():
+    with pytest.raises(PickleRefused, match="contains itself"):
+        loads_restricted(b"\x80\x04]\x94h\x00a.", "t.pkl")
+
+
+def test_the_allocation_budget_is_for_the_whole_file():
+    # one 600 KB string, memoised, copied by bytearray() twenty times: each call is under the
+    # limit, together they are far over it.
+    big = b"B" + (600 << 10).to_bytes(4, "little") + bytes(600 << 10) + b"\x94"
+    call = _stack_global("builtins", "bytearray") + b"\x94" + b"0"
+    payload = P4 + big + call + b"(" + b"".join(b"h\x01(h\x00tR" for _ in range(20)) + b"l."
+    with pytest.raises(PickleRefused, match="in all"):
+        loads_restricted(payload, "t.pkl", max_bytes=4 << 20)
+
+
+def test_object_arrays_are_refused():
+    with pytest.raises(PickleRefused, match="arrays of Python objects"):
+        loads_restricted(pickle.dumps(np.array(["a", None], dtype=object), protocol=4), "t.pkl")
+
+
 def test_truncated_and_garbage_pickles_are_refused():
     good = pickle.dumps([{"a": np.arange(3)}], protocol=4)
     for bad in (good[: len(good) // 2], b"\xff\xfe", b"", b"\x80\x04\x95\xff\xff\xff\xff\xff\xff\xff\x7f"):
@@ -168,7 +197,7 @@ def _as_numpy1(data: bytes) -> bytes:
 
 
 VALUES = [np.array([1.0, 2.0]), np.float32(1.5), np.int64(3), np.bool_(True), np.dtype("f4"),
-          np.array(["a", None], dtype=object), np.array([1], dtype=[("a", "<f4"), ("b", "i8", (2,))]),
+          np.array([1], dtype=[("a", "<f4"), ("b", "i8", (2,))]),
           np.array([b"x"]), np.array(["xy"]), np.asfortranarray(np.arange(4.0).reshape(2, 2)), np.zeros((0, 3)),
           np.arange(10)[::2], np.datetime64("2020-01-01"), np.dtypes.Float64DType,
           {1, 2}, frozenset([1]), bytearray(b"ab"), b"x", 1 + 2j, (1, ("a", None)), [1, [2.5]], {"k": (True, -7)}]
