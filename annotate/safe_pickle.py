@@ -2,8 +2,8 @@
 
 ClevrSkills stores its solver trace (`action_trace.pickle.bz2`) as a pickle, and researchers
 download such datasets from strangers: unpickling runs whatever callables the file names, so this
-module is the one place where a data file could run code. Three layers, each enough alone for
-code execution, all three together for memory:
+module is the one place where a data file could run code. Four layers: the first two each
+stop code execution alone, the last two bound memory and time:
 
 1. Names. `find_class` answers from a table of exact (module, name) pairs resolved once, at
    import, from the real modules. Nothing is imported or looked up at load time, so a dotted name
