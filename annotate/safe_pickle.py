@@ -231,6 +231,14 @@ _FORBIDDEN_OPS = frozenset(
 _MUTATES_TOP = {"BUILD": 2, "APPEND": 2, "SETITEM": 3}  # opcode -> depth of the object it changes
 _MUTATES_MARKED = frozenset(["APPENDS", "SETITEMS", "ADDITEMS"])  # the object below the mark
 _MARK = object()
+_STRINGS = frozenset(["SHORT_BINUNICODE", "BINUNICODE", "BINUNICODE8", "UNICODE", "STRING", "BINSTRING", "SHORT_BINSTRING"])
+# opcode -> (pops to a MARK, other values popped, values pushed), from pickletools' table
+_EFFECT = {
+    op.name: (pickletools.markobject in op.stack_before,
+              sum(1 for b in op.stack_before if b is not pickletools.markobject and b is not pickletools.stackslice),
+              len(op.stack_after))
+    for op in pickletools.opcodes
+}
 
 
 def _prescan(data: bytes, path: str) -> None:
@@ -310,14 +318,13 @@ def _prescan(data: bytes, path: str) -> None:
                 del items
                 continue
             # Every other opcode: pop what it takes, push one opaque value per result.
-            before = op.stack_before
-            if pickletools.markobject in before:
+            uses_mark, takes, gives = _EFFECT[name]
+            if uses_mark:
                 pop_mark()
-                before = [b for b in before if b is not pickletools.markobject and b is not pickletools.stackslice]
-            pop(len(before))
-            for _ in op.stack_after:
-                stack.append(arg if name in ("SHORT_BINUNICODE", "BINUNICODE", "BINUNICODE8", "UNICODE",
-                                             "STRING", "BINSTRING", "SHORT_BINSTRING") else None)
+            if takes:
+                pop(takes)
+            if gives:
+                stack.extend([arg if name in _STRINGS else None] * gives)
     except PickleRefused:
         raise
     except (ValueError, IndexError, KeyError, TypeError, UnicodeDecodeError) as exc:
@@ -346,42 +353,40 @@ class _RestrictedUnpickler(pickle.Unpickler):
         raise PickleRefused(self._path, "refused persistent id")
 
 
+_CONTAINERS = (dict, list, tuple, set, frozenset)
 MAX_NODES_PER_BYTE = 4  # the unfolded tree a pickle may describe, per byte of budget
 
 
-def _check_shape(value: Any, path: str, max_bytes: int) -> None:
+def _check_shape(value: Any, path: str, max_bytes: int) -> None:  # noqa: C901
     """Refuse values that are cheap to load but ruin whoever walks them: containers nested deeper
     than MAX_DEPTH (RecursionError later), or shared references that unfold into a huge tree (a
     list holding the same list twice, sixty times over, is 2**60 elements to repr, compare or
     copy). One pass, each container measured once: its depth and its unfolded size."""
+    if not isinstance(value, _CONTAINERS):
+        return
     limit = max_bytes * MAX_NODES_PER_BYTE
     measured: dict[int, tuple[int, int]] = {}  # id -> (depth, unfolded nodes)
     keep: list[Any] = []  # holds measured objects alive so their ids stay unique
 
-    def children(v: Any) -> list[Any]:
-        if isinstance(v, dict):
-            return [*v.keys(), *v.values()]
-        return list(v)
-
     stack: list[tuple[Any, bool]] = [(value, False)]
     while stack:
         v, expanded = stack.pop()
-        if not isinstance(v, (dict, list, tuple, set, frozenset)) or id(v) in measured and not expanded:
+        if not expanded and id(v) in measured:
             continue
-        kids = children(v)
+        items = [*v.keys(), *v.values()] if isinstance(v, dict) else v
+        kids = [k for k in items if isinstance(k, _CONTAINERS)]
         if not expanded:
             measured[id(v)] = (-1, 0)  # in progress
             keep.append(v)
             stack.append((v, True))
             stack.extend((k, False) for k in kids)
             continue
-        depth, nodes = 1, 1 + len(kids)
+        depth, nodes = 1, 1 + len(items)
         for k in kids:
-            if isinstance(k, (dict, list, tuple, set, frozenset)):
-                d, n = measured[id(k)]
-                if d < 0:
-                    raise PickleRefused(path, "a container that contains itself (a cycle)")
-                depth, nodes = max(depth, d + 1), nodes + n
+            d, n = measured[id(k)]
+            if d < 0:
+                raise PickleRefused(path, "a container that contains itself (a cycle)")
+            depth, nodes = max(depth, d + 1), nodes + n
         if depth > MAX_DEPTH:
             raise PickleRefused(path, f"containers nested deeper than {MAX_DEPTH} levels")
         if nodes > limit:
