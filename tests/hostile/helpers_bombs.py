@@ -11,7 +11,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-import resource
 import signal
 import subprocess
 import sys
@@ -94,10 +93,6 @@ def run_cli_measured(args: list[str], cwd: str | Path, timeout: float = 300) -> 
                          text=True, timeout=timeout)
     assert res.returncode == 0, res.stderr
     return json.loads(res.stdout.strip().splitlines()[-1])
-
-
-def peak_rss_mb_self() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
 # --------------------------------------------------------------------------- bombs: each breaks one good episode

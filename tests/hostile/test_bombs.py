@@ -56,7 +56,7 @@ def test_clevrskills_bomb_is_rejected_alone_and_small(bomb, clevr_input, baselin
           f"(baseline {baseline['peak_mb']:.0f} MB, {baseline['seconds']:.1f} s)")
     assert res["code"] == 3, res["out"]
     assert "Traceback" not in res["out"]
-    assert str(bad / rel) in " ".join(res["out"].split()).replace(" ", "") or str(bad) in res["out"].replace("\n", "")
+    assert str(bad / rel) in "".join(res["out"].split())  # the summary names the file (rich wraps long lines)
     manifest = json.loads((out / "meta/manifest.json").read_text())
     (reject,) = manifest["rejects"]
     assert reject["file"] == str(bad / rel), reject

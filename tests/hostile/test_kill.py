@@ -13,6 +13,7 @@ from pathlib import Path
 
 import pytest
 from rich.console import Console
+from typer.testing import CliRunner
 
 from annotate.dataset import data_files, read_manifest
 from annotate.motion import MotionThresholds
@@ -52,7 +53,7 @@ def _keys(clevr_input: Path) -> list[str]:
 @pytest.fixture(scope="module")
 def reference(clevr_input, tmp_path_factory):
     out = tmp_path_factory.mktemp("ref") / "ref"
-    res = invoke(__import__("typer.testing").testing.CliRunner(), "clevrskills", "--input", clevr_input, "--out", out,
+    res = invoke(CliRunner(), "clevrskills", "--input", clevr_input, "--out", out,
                  "--workers", "1", "--images", "none", "--quiet")
     assert res.exit_code == 0, res.output
     return out
