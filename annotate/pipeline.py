@@ -224,7 +224,8 @@ def run(
     try:
         return _run_locked(spec, selected, out, keys, start, console, workers=workers, listed=listed,
                            listing_rejects=listing_rejects, selection=selection, input_path=input_path,
-                           command=command, file_mb=file_mb, overwrite=overwrite, progress=progress)
+                           command=command, file_mb=file_mb, max_worker_mb=max_worker_mb, overwrite=overwrite,
+                           progress=progress)
     except KeyboardInterrupt:
         raise Interrupted(out, _staged(out, keys), len(keys)) from None
     except OSError as exc:
@@ -240,8 +241,8 @@ def _staged(out: Path, keys: list[str]) -> int:
 
 def _run_locked(spec: SourceSpec, selected: list[EpisodeRef], out: Path, keys: list[str], start: float,
                 console: Console, *, workers: int, listed: int, listing_rejects: list[dict[str, str]],
-                selection: dict[str, Any], input_path: Path, command: str, file_mb: float, overwrite: bool,
-                progress: bool) -> RunSummary:
+                selection: dict[str, Any], input_path: Path, command: str, file_mb: float,
+                max_worker_mb: int | None, overwrite: bool, progress: bool) -> RunSummary:
     fingerprint = run_fingerprint(spec, keys, selection)
     with _exclusive(out):
         state = _check_out(out, fingerprint, overwrite)
