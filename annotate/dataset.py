@@ -38,8 +38,8 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from annotate import __version__
-from annotate.schema import IMAGE_TYPE, frame_schema, hf_feature, lerobot_feature
-from annotate.stats import RunningStats, episode_stats
+from annotate.schema import IMAGE_TYPE, feature_shape, frame_schema, hf_feature, is_numeric, leaf_type, lerobot_feature
+from annotate.stats import ImageStats, RunningStats, episode_stats, image_episode_stats, image_values
 
 STAGING = ".staging"
 BUILDING = ".building"
@@ -47,7 +47,6 @@ CHUNKS_SIZE = 1000
 DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
 EPISODES_PATH = "meta/episodes/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
 INDEX_COLUMNS = ("episode_index", "index", "task_index")
-STATS_FEATURES = ("observation.state", "action")
 # A data file also closes after this many episodes (row groups): a Parquet writer keeps every row
 # group's metadata in memory until the file closes, so this bounds the writer's memory when
 # episodes are small (labels only) and the size limit alone would put thousands in one file.
@@ -72,10 +71,10 @@ def atomic_write_json(path: Path, obj: Any) -> None:
 def to_arrow(values: Any, field: pa.Field) -> pa.Array:
     """Convert one column of an AnnotatedEpisode to the field's Arrow type.
 
-    Fixed-size lists take a (T, N) array, or a numpy masked array whose masked rows become null;
-    images take a list of JPEG bytes; strings take a sequence where None means null; lists and
-    structs (boxes, points) one Python value per row; Arrow arrays (a source's pass-through
-    columns) are taken as they are, cast to the field's type.
+    Fixed-size lists take a (T, N) or (T, N, M) array; images a list of JPEG bytes; strings a
+    sequence of str (None is refused: LeRobot's collate cannot batch it, so a source writes the
+    column's neutral value instead); Arrow arrays (a source's pass-through columns) are taken as
+    they are, cast to the field's type.
     """
     t = field.type
     if isinstance(values, (pa.Array, pa.ChunkedArray)):  # a source's pass-through column, as read
@@ -85,19 +84,19 @@ def to_arrow(values: Any, field: pa.Field) -> pa.Array:
         data = pa.array(values, type=pa.binary())
         return pa.StructArray.from_arrays([data, pa.nulls(len(data), pa.string())], fields=list(t))
     if pa.types.is_fixed_size_list(t):
-        mask = None
-        if isinstance(values, np.ma.MaskedArray):
-            mask = pa.array(np.ma.getmaskarray(values).any(axis=1))
-            values = values.filled(0)
-        arr = np.ascontiguousarray(values, dtype=t.value_type.to_pandas_dtype())
-        if arr.ndim != 2 or arr.shape[1] != t.list_size:
-            raise ValueError(f"column {field.name}: expected shape (T, {t.list_size}), got {arr.shape}")
-        flat = pa.array(arr.reshape(-1), type=t.value_type)
-        return pa.FixedSizeListArray.from_arrays(flat, t.list_size, mask=mask)
+        shape, leaf = feature_shape(t), leaf_type(t)
+        arr = np.ascontiguousarray(values, dtype=leaf.to_pandas_dtype())
+        if arr.ndim != 1 + len(shape) or arr.shape[1:] != shape:
+            raise ValueError(f"column {field.name}: expected shape (T, {', '.join(map(str, shape))}), got {arr.shape}")
+        out: pa.Array = pa.array(arr.reshape(-1), type=leaf)
+        for size in reversed(shape):
+            out = pa.FixedSizeListArray.from_arrays(out, size)
+        return out
     if pa.types.is_string(t):
-        return pa.array(values, type=t, from_pandas=False)
-    if pa.types.is_list(t) or pa.types.is_struct(t):  # boxes, points: one Python list per row
-        return pa.array(list(values), type=t)
+        arr = pa.array(values, type=t, from_pandas=False)
+        if arr.null_count:
+            raise ValueError(f"column {field.name}: {arr.null_count} null value(s); write '' where it does not apply")
+        return arr
     return pa.array(np.asarray(values), type=t)
 
 
@@ -249,16 +248,10 @@ def assemble(
     build.mkdir(parents=True)
     ok_keys = [k for k in ordered_keys if (staging.sidecar(k) or {}).get("status") == "ok"]
 
-    # Pass 1 over the sidecars: the range of every feature, which the quantile histograms need.
-    running = {}
-    for name in STATS_FEATURES:
-        lo = hi = None
-        for k in ok_keys:
-            st = staging.sidecar(k)["stats"][name]
-            lo = np.asarray(st["min"]) if lo is None else np.minimum(lo, st["min"])
-            hi = np.asarray(st["max"]) if hi is None else np.maximum(hi, st["max"])
-        running[name] = RunningStats(lo if lo is not None else np.zeros(1), hi if hi is not None else np.zeros(1))
-    scalar_stats = {name: RunningStats() for name in ("timestamp", "frame_index", "episode_index", "index", "task_index")}
+    numeric = [f for f in spec.schema if is_numeric(f.type)]
+    cameras = [f.name for f in spec.schema if f.type == IMAGE_TYPE]
+    running = _value_ranges(staging, ok_keys, numeric)
+    images = {name: ImageStats() for name in cameras}
 
     shards = _ShardWriter(build, spec.schema, spec.file_mb)
     tasks: dict[str, int] = {}
@@ -288,15 +281,16 @@ def assemble(
             "meta/episodes/chunk_index": 0,
             "meta/episodes/file_index": 0,
         }
-        for name in STATS_FEATURES:
-            values = table.column(name).combine_chunks().flatten().to_numpy().reshape(n, -1)
-            running[name].add(values)
-            for stat, v in episode_stats(values).items():
+        for f in numeric:
+            values = column_values(table.column(f.name))
+            running[f.name].add(values.reshape(n, -1))
+            for stat, v in episode_stats(values, feature_shape(f.type)).items():
+                row[f"stats/{f.name}/{stat}"] = v
+        for name in cameras:
+            ep_images = image_episode_stats(table.column(name).combine_chunks().field("bytes").to_pylist())
+            images[name].merge(ep_images)
+            for stat, v in ep_images.to_json().items():
                 row[f"stats/{name}/{stat}"] = v
-        for name, values in (("timestamp", table.column("timestamp").to_numpy()), ("frame_index", np.arange(n)),
-                             ("episode_index", np.full(n, episode_index)), ("index", index),
-                             ("task_index", np.full(n, task_index))):
-            scalar_stats[name].add(values.astype(np.float64))
         for name in episode_fields:
             row[f"hyt/{name}"] = sidecar["episode"][name]
         episodes.append(row)
@@ -307,9 +301,10 @@ def assemble(
     meta.mkdir(parents=True, exist_ok=True)
     _write_tasks(meta / "tasks.parquet", tasks)
     _write_episodes(build / EPISODES_PATH.format(chunk_index=0, file_index=0), episodes, episode_fields)
-    stats = {name: rs.to_json() for name, rs in {**running, **scalar_stats}.items()}
-    if not ok_keys:
-        stats = {}
+    stats: dict[str, Any] = {}
+    if ok_keys:
+        stats = {f.name: running[f.name].to_json(feature_shape(f.type)) for f in numeric}
+        stats.update({name: images[name].to_json() for name in cameras})
     atomic_write_json(meta / "stats.json", stats)
     info = _info_json(spec, len(episodes), offset, len(tasks), shards.file_counter + 1)
     atomic_write_json(meta / "info.json", info)
@@ -325,6 +320,45 @@ def assemble(
     totals = {"episodes": len(episodes), "frames": offset, "tasks": len(tasks), "data_files": shards.file_counter + 1}
     atomic_write_json(out / "meta" / "manifest.json", {**manifest, "totals": totals, "complete": True})
     return totals
+
+
+def column_values(col: pa.ChunkedArray | pa.Array) -> np.ndarray:
+    """A numeric or boolean column (scalars or fixed-size lists) as a (T, *shape) float64 array."""
+    arr = col.combine_chunks() if isinstance(col, pa.ChunkedArray) else col
+    shape = feature_shape(arr.type)
+    flat = arr
+    for _ in shape:
+        flat = flat.flatten()
+    if pa.types.is_boolean(leaf_type(arr.type)):
+        flat = flat.cast(pa.int8())
+    return flat.to_numpy(zero_copy_only=False).astype(np.float64).reshape((len(arr), *shape))
+
+
+def _value_ranges(staging: Staging, ok_keys: list[str], numeric: list[pa.Field]) -> dict[str, RunningStats]:
+    """Pass 1: the range of every numeric feature over the staged episodes, which bounds the
+    quantile histograms of pass 2. The index columns are not staged: their ranges follow from
+    the sidecars (lengths, tasks)."""
+    lo: dict[str, np.ndarray] = {}
+    hi: dict[str, np.ndarray] = {}
+    staged = [f for f in numeric if f.name not in INDEX_COLUMNS]
+    frames, tasks = 0, set()
+    for k in ok_keys:
+        sidecar = staging.sidecar(k)
+        frames += sidecar["length"]
+        tasks.add(sidecar["task"])
+        table = staging.table(k).select([f.name for f in staged])
+        for f in staged:
+            v = column_values(table.column(f.name)).reshape(len(table), -1)
+            lo[f.name] = v.min(axis=0) if f.name not in lo else np.minimum(lo[f.name], v.min(axis=0))
+            hi[f.name] = v.max(axis=0) if f.name not in hi else np.maximum(hi[f.name], v.max(axis=0))
+    top = {"episode_index": len(ok_keys) - 1, "index": frames - 1, "task_index": len(tasks) - 1}
+    for name, value in top.items():
+        lo[name], hi[name] = np.zeros(1), np.full(1, float(max(value, 0)))
+    out = {}
+    for f in numeric:
+        dims = int(np.prod(feature_shape(f.type) or (1,)))
+        out[f.name] = RunningStats(lo.get(f.name, np.zeros(dims)), hi.get(f.name, np.zeros(dims)))
+    return out
 
 
 def _write_tasks(path: Path, tasks: dict[str, int]) -> None:
@@ -345,6 +379,11 @@ def _write_episodes(path: Path, rows: list[dict[str, Any]], episode_fields: list
     pq.write_table(table, path, compression="zstd")
 
 
+def _int_if_integral(x: float) -> int | float:
+    """LeRobot writes fps and file sizes as ints (30, 100); keep a fractional rate as it is."""
+    return int(x) if float(x).is_integer() else float(x)
+
+
 def _info_json(spec: DatasetSpec, episodes: int, frames: int, tasks: int, data_files: int) -> dict[str, Any]:
     features: dict[str, Any] = {}
     for f in spec.schema:
@@ -357,9 +396,9 @@ def _info_json(spec: DatasetSpec, episodes: int, frames: int, tasks: int, data_f
         "total_frames": frames,
         "total_tasks": tasks,
         "chunks_size": CHUNKS_SIZE,
-        "data_files_size_in_mb": spec.file_mb,
+        "data_files_size_in_mb": _int_if_integral(spec.file_mb),
         "video_files_size_in_mb": 500,
-        "fps": spec.fps,
+        "fps": _int_if_integral(spec.fps),
         "splits": {"train": f"0:{episodes}"},
         "data_path": DATA_PATH,
         "video_path": None,

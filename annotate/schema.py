@@ -19,21 +19,17 @@ import pyarrow as pa
 from annotate.resources import resource_dir
 
 IMAGE_TYPE = pa.struct([("bytes", pa.binary()), ("path", pa.string())])
-# Labelled 2D boxes in pixels of the stored image: [{name, bbox: [x1, y1, x2, y2]}, ...].
-BOXES_TYPE = pa.list_(pa.struct([("name", pa.string()), ("bbox", pa.list_(pa.int32(), 4))]))
-# Named 3D points in metres, world frame: [{name, xyz: [x, y, z]}, ...].
-POINTS_TYPE = pa.list_(pa.struct([("name", pa.string()), ("xyz", pa.list_(pa.float32(), 3))]))
+# Only LeRobot's own dtypes: its loader builds Hugging Face features from meta/info.json and knows
+# no others (int32, lists of structs, ... make LeRobotDataset fail to open the dataset).
 _SCALARS: dict[str, pa.DataType] = {
     "float32": pa.float32(),
     "float64": pa.float64(),
     "int64": pa.int64(),
-    "int32": pa.int32(),
-    "int8": pa.int8(),
     "bool": pa.bool_(),
     "string": pa.string(),
-    "binary": pa.binary(),
 }
-_LIST_RE = re.compile(r"^(\w+)\[(\w+)\]$")
+# TYPE[N] or TYPE[N,M]: a fixed shape, each size a number or a named dimension.
+_SHAPED_RE = re.compile(r"^(\w+)\[(\w+)(?:,(\w+))?\]$")
 
 
 @dataclass(frozen=True)
@@ -88,23 +84,65 @@ class FrameSchema:
 
 
 def arrow_type(type_str: str, dims: dict[str, int]) -> pa.DataType:
-    """'float32' -> pa.float32(); 'float32[state_dim]' -> fixed_size_list(float32, dims[...])."""
+    """'float32' -> pa.float32(); 'float32[state_dim]' -> fixed_size_list(float32, dims[...]);
+    'int64[num_objects,4]' -> fixed_size_list(fixed_size_list(int64, 4), dims['num_objects'])."""
     if type_str == "image":
         return IMAGE_TYPE
-    if type_str == "boxes":
-        return BOXES_TYPE
-    if type_str == "points":
-        return POINTS_TYPE
     if type_str in _SCALARS:
         return _SCALARS[type_str]
-    m = _LIST_RE.match(type_str)
+    m = _SHAPED_RE.match(type_str)
     if m and m.group(1) in _SCALARS:
-        size = m.group(2)
-        n = int(size) if size.isdigit() else dims.get(size)
-        if n is None:
-            raise ValueError(f"dimension {size!r} of type {type_str!r} is not resolved (known: {sorted(dims)})")
-        return pa.list_(_SCALARS[m.group(1)], n)
+        t = _SCALARS[m.group(1)]
+        for size in reversed([g for g in m.groups()[1:] if g is not None]):
+            n = int(size) if size.isdigit() else dims.get(size)
+            if n is None:
+                raise ValueError(f"dimension {size!r} of type {type_str!r} is not resolved (known: {sorted(dims)})")
+            t = pa.list_(t, n)
+        return t
     raise ValueError(f"unknown schema type {type_str!r}")
+
+
+def feature_shape(t: pa.DataType) -> tuple[int, ...]:
+    """The fixed shape of one row's value: () for a scalar, (N,) or (N, M) for fixed-size lists."""
+    shape: list[int] = []
+    while pa.types.is_fixed_size_list(t):
+        shape.append(t.list_size)
+        t = t.value_type
+    return tuple(shape)
+
+
+def leaf_type(t: pa.DataType) -> pa.DataType:
+    while pa.types.is_fixed_size_list(t):
+        t = t.value_type
+    return t
+
+
+def lerobot_type(t: pa.DataType) -> pa.DataType | None:
+    """The LeRobot-loadable type a source's pass-through column is written as (integers widen to
+    int64, float16 to float32, float64 stays float64, large strings become strings), or None when
+    it has none (nested lists, structs, binaries: not passed through)."""
+    if t == IMAGE_TYPE:
+        return t
+    if pa.types.is_fixed_size_list(t):
+        inner = lerobot_type(t.value_type)
+        return None if inner is None or inner == pa.string() else pa.list_(inner, t.list_size)
+    if pa.types.is_boolean(t):
+        return pa.bool_()
+    if pa.types.is_integer(t):
+        return pa.int64()
+    if pa.types.is_float16(t) or pa.types.is_float32(t):
+        return pa.float32()
+    if pa.types.is_float64(t):
+        return pa.float64()
+    if pa.types.is_string(t) or pa.types.is_large_string(t):
+        return pa.string()
+    return None
+
+
+def is_numeric(t: pa.DataType) -> bool:
+    """Numbers and booleans: the features LeRobot computes statistics for (not strings, not images)."""
+    leaf = leaf_type(t)
+    return pa.types.is_floating(leaf) or pa.types.is_integer(leaf) or pa.types.is_boolean(leaf)
 
 
 @cache
@@ -138,10 +176,9 @@ def lerobot_feature(field: pa.Field, names: list[str] | None = None, image_shape
         assert image_shape is not None
         return {"dtype": "image", "shape": list(image_shape), "names": ["height", "width", "channels"]}
     if pa.types.is_fixed_size_list(t):
-        return {"dtype": _numpy_name(t.value_type), "shape": [t.list_size], "names": names}
-    if pa.types.is_list(t) or pa.types.is_struct(t):
-        return {"dtype": "struct" if pa.types.is_struct(t) else "list", "shape": [1], "names": None,
-                "arrow_type": str(t)}
+        return {"dtype": _numpy_name(leaf_type(t)), "shape": list(feature_shape(t)), "names": names}
+    if pa.types.is_list(t) or pa.types.is_struct(t) or _numpy_name(t) not in _SCALARS:
+        raise ValueError(f"column {field.name}: {t} has no LeRobot dtype (float32/float64/int64/bool/string/image)")
     return {"dtype": _numpy_name(t), "shape": [1], "names": None}
 
 

@@ -1,32 +1,119 @@
 """Feature statistics in LeRobot's meta/stats.json form, computed in one streaming pass.
 
+Every numeric feature (numbers and booleans, any fixed shape) and every camera gets them, as
+LeRobot's own writer computes them: `lerobot-train` normalises with them and, with its default
+ImageNet statistics, writes into stats[<camera>], so a camera without an entry stops training.
+
 min / max / mean / std / count are exact; quantiles (q01 ... q99, which the HyT action tokenizer
 bins between) come from a fine fixed-range histogram per dimension, so memory stays flat in the
-number of episodes. The range is known before the pass because every staged episode records its
-own min and max.
+number of episodes. The range is known before the pass (a first pass over the staged episodes).
+Cameras follow LeRobot: per channel, values in [0, 1], shape (3, 1, 1), over an evenly spaced
+sample of each episode's frames (LeRobot's sample size); their quantiles are exact, from a
+256-bin histogram of the 8-bit pixel values.
 """
 
 from __future__ import annotations
 
+import io
 from dataclasses import dataclass, field
 
 import numpy as np
 
 QUANTILES = (0.01, 0.10, 0.50, 0.90, 0.99)
+QUANTILE_KEYS = tuple(f"q{round(q * 100):02d}" for q in QUANTILES)
 HIST_BINS = 8192
+# LeRobot's image sampling (compute_stats.estimate_num_samples / auto_downsample_height_width).
+IMAGE_MIN_SAMPLES, IMAGE_MAX_SAMPLES, IMAGE_SAMPLE_POWER = 100, 10_000, 0.75
+IMAGE_DOWNSAMPLE_ABOVE, IMAGE_DOWNSAMPLE_TO = 300, 150
 
 
-def episode_stats(values: np.ndarray) -> dict[str, list[float]]:
-    """min / max / mean / std / count of a (T, D) or (T,) array, per dimension."""
+def _shaped(v: np.ndarray, shape: tuple[int, ...]) -> list:
+    return np.asarray(v).reshape(shape or (1,)).tolist()
+
+
+def episode_stats(values: np.ndarray, shape: tuple[int, ...] | None = None) -> dict[str, list]:
+    """min / max / mean / std / count / q01..q99 of a (T, *shape) array, per entry, in the
+    feature's shape ((1,) for scalars, as LeRobot stores them)."""
     v = np.asarray(values, dtype=np.float64)
+    shape = tuple(v.shape[1:]) if shape is None else shape
     v = v.reshape(len(v), -1)
-    return {
-        "min": v.min(axis=0).tolist(),
-        "max": v.max(axis=0).tolist(),
-        "mean": v.mean(axis=0).tolist(),
-        "std": v.std(axis=0).tolist(),
+    out = {
+        "min": _shaped(v.min(axis=0), shape),
+        "max": _shaped(v.max(axis=0), shape),
+        "mean": _shaped(v.mean(axis=0), shape),
+        "std": _shaped(v.std(axis=0), shape),
         "count": [int(len(v))],
     }
+    for key, q in zip(QUANTILE_KEYS, np.quantile(v, QUANTILES, axis=0)):
+        out[key] = _shaped(q, shape)
+    return out
+
+
+def image_sample_indices(length: int) -> np.ndarray:
+    """Which frames of an episode LeRobot samples for image statistics: all under 100, else
+    max(100, length ** 0.75) evenly spaced (capped at 10 000)."""
+    if length < IMAGE_MIN_SAMPLES:
+        n = length
+    else:
+        n = max(IMAGE_MIN_SAMPLES, min(int(length**IMAGE_SAMPLE_POWER), IMAGE_MAX_SAMPLES))
+    return np.round(np.linspace(0, length - 1, n)).astype(np.int64) if length else np.zeros(0, np.int64)
+
+
+def image_values(jpeg: bytes) -> np.ndarray:
+    """(3, H*W) uint8 pixels of one stored frame, downsampled as LeRobot does for large images."""
+    from PIL import Image
+
+    with Image.open(io.BytesIO(jpeg)) as img:
+        img = img.convert("RGB")
+        w, h = img.size
+        if max(w, h) >= IMAGE_DOWNSAMPLE_ABOVE:
+            factor = int(max(w, h) / IMAGE_DOWNSAMPLE_TO)
+            img = img.resize((w // factor, h // factor), Image.Resampling.BOX)
+        return np.asarray(img, dtype=np.uint8).reshape(-1, 3).T
+
+
+@dataclass
+class ImageStats:
+    """Per-channel statistics of 8-bit frames in [0, 1]: a 256-bin histogram per channel
+    holds everything (exact moments and quantiles) in 6 KB, whatever the number of frames."""
+
+    images: int = 0
+    hist: np.ndarray = field(default_factory=lambda: np.zeros((3, 256), dtype=np.int64))
+
+    def add(self, pixels: np.ndarray) -> None:
+        """One frame's (3, N) uint8 pixels."""
+        self.images += 1
+        for c in range(3):
+            self.hist[c] += np.bincount(pixels[c], minlength=256)
+
+    def merge(self, other: ImageStats) -> None:
+        self.images += other.images
+        self.hist += other.hist
+
+    def to_json(self) -> dict[str, list]:
+        levels = np.arange(256) / 255.0
+        n = np.maximum(self.hist.sum(axis=1), 1)
+        mean = (self.hist * levels).sum(axis=1) / n
+        var = np.maximum((self.hist * levels**2).sum(axis=1) / n - mean**2, 0.0)
+        present = self.hist > 0
+        lo = np.array([levels[p].min() if p.any() else 0.0 for p in present])
+        hi = np.array([levels[p].max() if p.any() else 0.0 for p in present])
+        cdf = np.cumsum(self.hist, axis=1)
+        out = {"min": lo, "max": hi, "mean": mean, "std": np.sqrt(var)}
+        for key, q in zip(QUANTILE_KEYS, QUANTILES):
+            out[key] = np.array([levels[min(int(np.searchsorted(cdf[c], q * cdf[c, -1], side="left")), 255)]
+                                 for c in range(3)])
+        res = {k: v.reshape(3, 1, 1).tolist() for k, v in out.items()}
+        res["count"] = [int(self.images)]
+        return res
+
+
+def image_episode_stats(jpegs: list[bytes]) -> ImageStats:
+    """The image statistics of one episode's frames (LeRobot's sample of them)."""
+    st = ImageStats()
+    for i in image_sample_indices(len(jpegs)):
+        st.add(image_values(jpegs[i]))
+    return st
 
 
 @dataclass
@@ -88,16 +175,18 @@ class RunningStats:
             out[dim] = lo + (b + frac) * width
         return np.clip(out, self.vmin, self.vmax)
 
-    def to_json(self) -> dict[str, list[float]]:
+    def to_json(self, shape: tuple[int, ...] | None = None) -> dict[str, list]:
+        """The statistics, each in the feature's shape (default: flat per dimension)."""
+        shape = (self.dims,) if shape is None else shape
         mean = self.total / max(self.n, 1)
         var = np.maximum(self.total_sq / max(self.n, 1) - mean**2, 0.0)
         out = {
-            "min": self.vmin.tolist(),
-            "max": self.vmax.tolist(),
-            "mean": mean.tolist(),
-            "std": np.sqrt(var).tolist(),
+            "min": _shaped(self.vmin, shape),
+            "max": _shaped(self.vmax, shape),
+            "mean": _shaped(mean, shape),
+            "std": _shaped(np.sqrt(var), shape),
             "count": [int(self.n)],
         }
-        for q in QUANTILES if self.lo is not None else ():
-            out[f"q{round(q * 100):02d}"] = self.quantile(q).tolist()
+        for key, q in zip(QUANTILE_KEYS, QUANTILES) if self.lo is not None else ():
+            out[key] = _shaped(self.quantile(q), shape)
         return out

@@ -67,8 +67,9 @@ def step_labels(
     """Per-step subtask and motion columns for a tiling of the episode into segments.
 
     `positions` are the T+1 end-effector positions (world frame, metres) of the observations.
-    Returns the schema's subtask, subtask_index, subtask_kind, moving, move, thought columns and
-    `motion` as (values, moving mask), each of length T; move / thought hold None where null.
+    Returns the schema's subtask, subtask_index, subtask_kind, moving, move, motion and thought
+    columns, each of length T; off moving subtasks move is '' and motion [0, 0, 0] (no nulls:
+    LeRobot's collate cannot batch them; `moving` says which steps have a direction).
     Written for few numpy calls per episode: a call costs about a microsecond, a step a few
     nanoseconds, so an episode's fixed cost is what limits labelling throughput.
     """
@@ -97,9 +98,9 @@ def step_labels(
     return {
         "thought": thought,
         "subtask": np.array(text_list, dtype=object)[seg_of_step],
-        "subtask_index": seg_of_step,
+        "subtask_index": seg_of_step.astype(np.int64),
         "subtask_kind": np.array([s.kind for s in segments], dtype=object)[seg_of_step],
         "moving": moving,
-        "move": np.where(moving, PHRASES[codes], None),  # codes are -1 off moving steps: masked here
-        "motion": (displacement.astype(np.float32), moving),  # values, and where they are not null
+        "move": np.where(moving, PHRASES[codes], ""),  # codes are -1 off moving steps: replaced here
+        "motion": np.where(moving[:, None], displacement, 0.0).astype(np.float32),
     }

@@ -106,7 +106,8 @@ def libero(
     image_size = int(max(sizes, key=lambda s: sizes[s])) if sizes else 128
     selected = select_or_fail(refs, demos, seed, input_path)
     options = source.LiberoOptions(images=images.value, orientation=image_orientation, boxes=boxes.value,
-                                   horizon=motion_horizon, thresholds=thresholds, image_size=image_size, suite=suite)
+                                   horizon=motion_horizon, thresholds=thresholds, image_size=image_size, suite=suite,
+                                   objects=source.dataset_objects(selected, suite))
     planner = None
     if llm is not None:
         from dataclasses import replace

@@ -115,7 +115,6 @@ def annotate_episode(ref: EpisodeRef, options: ClevrSkillsOptions) -> AnnotatedE
     task = resolve_placeholders(prompt_raw, ep.info.get("textures")).strip()
     segments = oracle_segments(ep.trace, folder / native.TRACE)
     labels = step_labels(segments, ep.ee_pose[:, :3], options.thresholds)
-    motion, moving = labels.pop("motion")
     state = np.concatenate(
         [ep.ee_pose[:t], ep.vacuum_on[:t, None], ep.vacuum_grasping[:t, None]], axis=1
     ).astype(np.float32)
@@ -126,7 +125,6 @@ def annotate_episode(ref: EpisodeRef, options: ClevrSkillsOptions) -> AnnotatedE
         "frame_index": np.arange(t, dtype=np.int64),
         "task_prompt": np.full(t, task_prompt(task), dtype=object),
         **labels,
-        "motion": np.ma.MaskedArray(motion, mask=np.repeat(~moving[:, None], 3, axis=1)),
         "gripper_text": _gripper_texts(ep.vacuum_on[:t], ep.vacuum_grasping[:t], ep.vacuum_ready[:t].sum(axis=1)),
         "subtask_solver": np.array([s.label for s in segments], dtype=object)[labels["subtask_index"]],
     }

@@ -60,13 +60,36 @@ class LiberoOptions:
     suite: str | None = None
     planner: Planner = field(default_factory=GroundedPlanner)
     min_box_pixels: int = 1
+    # The dataset's object list (dataset_objects): the slots of object_boxes / object_positions.
+    objects: tuple[str, ...] = ()
 
     def as_dict(self) -> dict[str, Any]:
         return {"images": self.images, "image_orientation": Orientation(self.orientation).value, "boxes": self.boxes,
                 "motion_horizon": self.horizon, "close_cm": self.thresholds.close_cm, "axis_cm": self.thresholds.axis_cm,
                 "image_size": self.image_size, "suite": self.suite,
                 "planner": getattr(self.planner, "name", type(self.planner).__name__),
-                "min_box_pixels": self.min_box_pixels}
+                "min_box_pixels": self.min_box_pixels, "objects": list(self.objects)}
+
+
+def dataset_objects(selected: list[EpisodeRef], suite: str | None) -> tuple[str, ...]:
+    """Every object of every task among the selected demos, in the order the tasks first appear
+    (each task's movable objects, then its fixtures but the table, as its scene names them).
+
+    Why one list for the dataset: LeRobot features have one fixed shape, so per-object arrays
+    need the same slots on every row; a multi-task dataset gets the union of its tasks' objects.
+    """
+    names: dict[str, None] = {}
+    seen: set[Path] = set()
+    for ref in selected:
+        if ref.path in seen:
+            continue
+        seen.add(ref.path)
+        try:
+            resolved = tasks.resolve(ref.path, hdf5.open_file(ref.path).attrs, suite)
+        except (EpisodeError, ValueError, OSError, KeyError):
+            continue  # its episodes are rejected with the reason when they are annotated
+        names.update(dict.fromkeys(resolved.task.scene_objects()))
+    return tuple(names)
 
 
 # --------------------------------------------------------------------------- listing
@@ -279,16 +302,25 @@ def _columns(ref: EpisodeRef, options: LiberoOptions, resolved: tasks.ResolvedTa
     boxes = orient_boxes(labels.boxes, size, o)
     pixels = orient_points(np.clip(np.floor(labels.gripper_px), 0, size - 1).astype(np.int32), size, o)
     plan_str = cot.plan_text(plan.subtasks)
-    visible_lists = []
+    visible_json = np.empty(t, dtype=object)
     thoughts = np.empty(t, dtype=object)
     for i in range(t):
         vis = labels.visible[i]
-        visible_lists.append([{"name": names[k], "bbox": boxes[i, k].tolist()} for k in range(len(names)) if vis[k]])
+        visible_json[i] = json.dumps([{"name": names[k], "bbox": boxes[i, k].tolist()} for k in range(len(names)) if vis[k]],
+                                     separators=(", ", ": "))
         thoughts[i] = cot.compose(plan_str, cot.visible_objects_text(names, boxes[i], vis), str(reasoning[seg_of_step[i]]),
                                   str(texts[seg_of_step[i]]), str(prims.text[i]), pixels[i].tolist())
     state = _state(demo, labels)
-    positions = [[{"name": n, "xyz": labels.object_pos[i, k].astype(np.float32).tolist()} for k, n in enumerate(names)]
-                 for i in range(t)]
+    slot = _object_slots(names, options.objects, ref.path)
+    k_all = len(options.objects)
+    visible = np.zeros((t, k_all), dtype=bool)
+    visible[:, slot] = labels.visible
+    object_boxes = np.zeros((t, k_all, 4), dtype=np.int64)
+    object_boxes[:, slot] = np.where(labels.visible[:, :, None], boxes, 0)
+    in_scene = np.zeros((t, k_all), dtype=bool)
+    in_scene[:, slot] = True
+    positions = np.zeros((t, k_all, 3), dtype=np.float32)
+    positions[:, slot] = labels.object_pos
     columns: dict[str, Any] = {
         "observation.state": state.astype(np.float32),
         "action": demo.actions.astype(np.float32),
@@ -297,17 +329,20 @@ def _columns(ref: EpisodeRef, options: LiberoOptions, resolved: tasks.ResolvedTa
         "task_prompt": np.full(t, task_prompt(resolved.task.language), dtype=object),
         "thought": thoughts,
         "subtask": texts[seg_of_step],
-        "subtask_index": seg_of_step.astype(np.int32),
+        "subtask_index": seg_of_step.astype(np.int64),
         "subtask_kind": kinds[seg_of_step],
         "moving": np.ones(t, dtype=bool),
         "move": prims.direction.astype(object),
         "motion": prims.displacement.astype(np.float32),
         "plan": np.full(t, plan_str, dtype=object),
-        "visible_objects": visible_lists,
+        "visible_objects_json": visible_json,
+        "object_boxes": object_boxes,
+        "object_visible": visible,
         "subtask_reasoning": reasoning[seg_of_step],
-        "gripper_pixel": pixels.astype(np.int32),
+        "gripper_pixel": pixels.astype(np.int64),
         "nearest_object": np.array(names, dtype=object)[labels.nearest],
         "motion_primitive": prims.text,
+        "object_in_scene": in_scene,
         "object_positions": positions,
     }
     if options.images == "jpeg":
@@ -315,6 +350,16 @@ def _columns(ref: EpisodeRef, options: LiberoOptions, resolved: tasks.ResolvedTa
         columns["observation.images.base"] = [jpeg_bytes(np.ascontiguousarray(f)) for f in orient_images(demo.agentview, o)]
         columns["observation.images.wrist"] = [jpeg_bytes(np.ascontiguousarray(f)) for f in orient_images(demo.wrist, o)]
     return columns
+
+
+def _object_slots(names: list[str], objects: tuple[str, ...], path: Path) -> np.ndarray:
+    """Where each of the scene's objects sits in the dataset's object list."""
+    index = {n: k for k, n in enumerate(objects)}
+    missing = [n for n in names if n not in index]
+    if missing:
+        raise EpisodeError(path, f"scene objects {missing} are not in the dataset's object list {list(objects)} "
+                                 "(the task's BDDL and its built scene disagree)")
+    return np.array([index[n] for n in names], dtype=np.int64)
 
 
 def _state(demo: hdf5.Demo, labels: Any) -> np.ndarray:
@@ -331,9 +376,11 @@ def source_spec(options: LiberoOptions) -> "SourceSpec":
     with_images = options.images == "jpeg"
     return SourceSpec(
         name=NAME, fps=FPS, robot_type=ROBOT_TYPE,
-        dims={"state_dim": len(STATE_NAMES), "action_dim": len(ACTION_NAMES)},
+        dims={"state_dim": len(STATE_NAMES), "action_dim": len(ACTION_NAMES), "num_objects": len(options.objects)},
         feature_names={"observation.state": STATE_NAMES, "action": ACTION_NAMES, "motion": ["dx", "dy", "dz"],
-                       "gripper_pixel": ["u", "v"]},
+                       "gripper_pixel": ["u", "v"], "object_boxes": list(options.objects),
+                       "object_visible": list(options.objects), "object_in_scene": list(options.objects),
+                       "object_positions": list(options.objects)},
         episode_fields=EPISODE_FIELDS, annotate=annotate_episode, options=options, options_dict=options.as_dict(),
         with_images=with_images, image_size=options.image_size if with_images else None,
     )

@@ -38,7 +38,7 @@ import pyarrow as pa
 
 from annotate.episode import AnnotatedEpisode, EpisodeError, EpisodeRef, check_finite
 from annotate.motion import MotionThresholds
-from annotate.schema import IMAGE_TYPE, frame_schema
+from annotate.schema import IMAGE_TYPE, lerobot_type, frame_schema
 from annotate.sources.teleop import lerobot, plain
 from annotate.sources.teleop.actions import ACTION_NAMES, StillTolerance, filter_no_motion
 from annotate.sources.teleop.columns import Catalog, ColumnError, Pick, extract, resolve_role
@@ -185,7 +185,7 @@ def make_options(layout: InputLayout, specs: dict[str, str | None], **kwargs: An
         used = columns.used()
         for name in layout.common:
             if name not in used:
-                passthrough.append(Passthrough(name, _out_name(name, taken), layout.schema.field(name).type))
+                _pass(passthrough, name, _out_name(name, taken), layout.schema.field(name).type)
     else:
         for f in layout.schema:
             if f.name in LEROBOT_INDEX_COLUMNS or f.name in camera_keys:
@@ -194,13 +194,21 @@ def make_options(layout: InputLayout, specs: dict[str, str | None], **kwargs: An
             if (pa.types.is_list(ftype) or pa.types.is_large_list(ftype)) and f.name in layout.vector_sizes:
                 # Older LeRobot files store fixed-shape vectors as variable lists; info.json has the shape.
                 ftype = pa.list_(ftype.value_type, layout.vector_sizes[f.name])
-            passthrough.append(Passthrough(f.name, _out_name(f.name, taken), ftype))
+            _pass(passthrough, f.name, _out_name(f.name, taken), ftype)
     if camera is not None:
         for cam in layout.cameras:
             if cam.key != camera:
                 passthrough.append(Passthrough(cam.key, _out_name(cam.key, taken), IMAGE_TYPE, cam))
     return TeleopOptions(layout=layout, columns=columns, camera=camera, passthrough=tuple(passthrough),
                          images=images if camera is not None else "none", **{k: v for k, v in kwargs.items() if k != "images"})
+
+
+def _pass(passthrough: list[Passthrough], source: str, name: str, ftype: pa.DataType) -> None:
+    """Pass a source column through as the LeRobot dtype it fits; one with none (nested lists,
+    structs, binaries) stays out, since LeRobot could not open a dataset declaring it."""
+    out = lerobot_type(ftype)
+    if out is not None:
+        passthrough.append(Passthrough(source, name, out))
 
 
 def _frozen(resolved: tuple[str, list[Pick]]) -> tuple[str, tuple[Pick, ...]]:
@@ -352,14 +360,13 @@ def annotate_episode(ref: EpisodeRef, options: TeleopOptions) -> AnnotatedEpisod
     axis_index, axis_sign = parse_axes(options.axes)
     base_positions = pos[src_rows][:, axis_index] * axis_sign
     labels = step_labels(segments, base_positions, options.thresholds)
-    motion, moving = labels.pop("motion")
 
     kept = src_rows[:num_steps]
     t_rel = t - t[0]
     state = np.concatenate([pos[kept], rpy[kept], grip[kept, None]], axis=1)
-    keyframe = np.full(num_steps, None, dtype=object)
+    keyframe = np.full(num_steps, "", dtype=object)  # '' off keyframes: no nulls in LeRobot features
     for label, step in zip(KEYFRAME_LABELS, (kf.near_grasp, kf.grasp, kf.near_release, kf.release)):
-        if step < num_steps and (keyframe[step] is None or label in ("grasp", "release")):
+        if step < num_steps and (keyframe[step] == "" or label in ("grasp", "release")):
             keyframe[step] = label
     source_frame = (loaded.table.column("frame_index").to_numpy()[kept].astype(np.int64)
                     if layout.kind != PLAIN and "frame_index" in loaded.table.column_names else kept.astype(np.int64))
@@ -370,7 +377,6 @@ def annotate_episode(ref: EpisodeRef, options: TeleopOptions) -> AnnotatedEpisod
         "frame_index": np.arange(num_steps, dtype=np.int64),
         "task_prompt": np.full(num_steps, task_prompt(loaded.task), dtype=object),
         **labels,
-        "motion": np.ma.MaskedArray(motion, mask=np.repeat(~moving[:, None], 3, axis=1)),
         "gripper_closed": kf.closed[:num_steps],
         "keyframe": keyframe,
         "source.frame_index": source_frame,
