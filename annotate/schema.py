@@ -28,6 +28,8 @@ _SCALARS: dict[str, pa.DataType] = {
     "bool": pa.bool_(),
     "string": pa.string(),
 }
+# LeRobot's own per-frame language rows (lists of structs): its loader knows them by name.
+LEROBOT_LANGUAGE_COLUMNS = ("language_persistent", "language_events")
 # TYPE[N] or TYPE[N,M]: a fixed shape, each size a number or a named dimension.
 _SHAPED_RE = re.compile(r"^(\w+)\[(\w+)(?:,(\w+))?\]$")
 
@@ -177,6 +179,8 @@ def lerobot_feature(field: pa.Field, names: list[str] | None = None, image_shape
         return {"dtype": "image", "shape": list(image_shape), "names": ["height", "width", "channels"]}
     if pa.types.is_fixed_size_list(t):
         return {"dtype": _numpy_name(leaf_type(t)), "shape": list(feature_shape(t)), "names": names}
+    if field.name in LEROBOT_LANGUAGE_COLUMNS:
+        return {"dtype": "language", "shape": [1], "names": None}
     if pa.types.is_list(t) or pa.types.is_struct(t) or _numpy_name(t) not in _SCALARS:
         raise ValueError(f"column {field.name}: {t} has no LeRobot dtype (float32/float64/int64/bool/string/image)")
     return {"dtype": _numpy_name(t), "shape": [1], "names": None}

@@ -72,6 +72,8 @@ def expected_schema(info: dict[str, Any]) -> tuple[pa.Schema, list[str]]:
     own pass-through features (declared in info.json, not in schemas/frame.json)."""
     feats = info["features"]
     dims = {"state_dim": feats["observation.state"]["shape"][0], "action_dim": feats["action"]["shape"][0]}
+    if "object_boxes" in feats:  # LIBERO: the dataset's object list
+        dims["num_objects"] = feats["object_boxes"]["shape"][0]
     source = info["hyt_annotate"]["source"]
     with_images = any(f.get("dtype") == "image" for f in feats.values())
     schema = frame_schema().arrow_schema(source, dims, with_images)
@@ -160,7 +162,10 @@ def validate_dataset(root: str | Path) -> list[str]:
             problems.add("totals", "meta/manifest.json: counts.rejected differs from the number of rejects listed")
     if stats is not None:
         _check_json_schema(root / "meta" / "stats.json", stats, "stats", problems)
-        for name in ("observation.state", "action"):
+        # LeRobot normalises with these; lerobot-train stops on a camera without them.
+        wanted = [k for k, ft in (info or {}).get("features", {}).items()
+                  if isinstance(ft, dict) and ft.get("dtype") in ("float32", "float64", "int64", "bool", "image", "video")]
+        for name in wanted or ("observation.state", "action"):
             if name not in stats and total_episodes:
                 problems.add("stats", f"meta/stats.json: no statistics for {name}")
     return problems.result()
@@ -255,20 +260,23 @@ def _check_episode(table: pa.Table, where: str, expected_episode: int, next_inde
     subtask = table.column("subtask") if "subtask" in cols else None
     if subtask is not None and (subtask.null_count or any(len(s) == 0 for s in subtask.to_pylist())):
         problems.add("labels", f"{where}: empty subtask text")
-    if {"moving", "move", "motion"} <= cols:
+    nulls = [name for name in cols if table.column(name).null_count]
+    if nulls:  # LeRobot's collate and action chunks fail on a None in any feature
+        problems.add("labels", f"{where}: null values in {nulls} (every column needs a value on every row)")
+    if {"moving", "move", "motion"} <= cols and not {"move", "motion"} & set(nulls):
         moving = col("moving").astype(bool)
-        move_null = table.column("move").is_null().to_numpy(zero_copy_only=False)
-        motion_null = table.column("motion").is_null().to_numpy(zero_copy_only=False)
-        if (move_null == moving).any() or (motion_null == moving).any():
-            problems.add("labels", f"{where}: move / motion must be set exactly on moving steps")
-        words = set(table.column("move").drop_null().to_pylist())
+        move = np.array(table.column("move").to_pylist(), dtype=object)
+        motion = table.column("motion").combine_chunks().flatten().to_numpy(zero_copy_only=False).reshape(n, -1)
+        if (move[moving] == "").any() or (move[~moving] != "").any() or (motion[~moving] != 0).any():
+            problems.add("labels", f"{where}: move must be set exactly on moving steps ('' and motion [0, 0, 0] elsewhere)")
+        words = set(move[moving].tolist())
         unknown = words - set(PHRASES.tolist())
         if unknown:
             problems.add("labels", f"{where}: unknown direction words {sorted(unknown)}")
     if "thought" in cols and subtask is not None:
         th = table.column("thought").to_pylist()
         st = subtask.to_pylist()
-        if any(t is not None and s not in t for t, s in zip(th, st)):
+        if any(t and s not in t for t, s in zip(th, st)):
             problems.add("labels", f"{where}: a thought does not contain its subtask")
 
     for name, shape in image_shape.items():

@@ -1,35 +1,57 @@
-"""The LIBERO columns of the frame schema, and list-typed columns (boxes, points) through the writer."""
+"""The LIBERO columns of the frame schema: every one a LeRobot dtype with a fixed shape, per-object
+arrays over the dataset's object list, and 2-D arrays through the writer."""
 
 from __future__ import annotations
 
+import numpy as np
 import pyarrow as pa
+import pytest
 
-from annotate.dataset import to_arrow
-from annotate.schema import BOXES_TYPE, POINTS_TYPE, frame_schema
+from annotate.dataset import column_values, to_arrow
+from annotate.schema import arrow_type, frame_schema, lerobot_feature
 from annotate.sources.libero.source import LiberoOptions, source_spec
 
-
-def test_boxes_and_points_of_varying_length_convert_per_row():
-    # Foundation fix: rows of struct lists used to go through np.asarray, which fails on
-    # ragged rows and on equal-length rows alike.
-    rows = [[{"name": "plate_1", "bbox": [1, 2, 3, 4]}], [],
-            [{"name": "a", "bbox": [0, 0, 1, 1]}, {"name": "b", "bbox": [5, 6, 7, 8]}]]
-    arr = to_arrow(rows, pa.field("visible_objects", BOXES_TYPE))
-    assert arr.type == BOXES_TYPE and arr.to_pylist() == rows
-    same = to_arrow(rows[:1] * 3, pa.field("visible_objects", BOXES_TYPE))
-    assert len(same) == 3
-    pts = to_arrow([[{"name": "bowl_1", "xyz": [0.5, -0.25, 1.0]}]], pa.field("object_positions", POINTS_TYPE))
-    assert pts.to_pylist() == [[{"name": "bowl_1", "xyz": [0.5, -0.25, 1.0]}]]
+OBJECTS = ("akita_black_bowl_1", "plate_1", "wooden_cabinet_1")
 
 
-def test_libero_schema_has_the_cot_parts_and_only_libero_writes_them():
-    schema = source_spec(LiberoOptions(images="none")).schema()
-    for name in ("plan", "visible_objects", "subtask_reasoning", "gripper_pixel", "nearest_object",
-                 "motion_primitive", "object_positions", "thought", "subtask", "move", "motion"):
+def test_two_dimensional_arrays_round_trip_through_the_writer():
+    t = arrow_type("int64[num_objects,4]", {"num_objects": 3})
+    assert t == pa.list_(pa.list_(pa.int64(), 4), 3)
+    values = np.arange(2 * 3 * 4).reshape(2, 3, 4)
+    arr = to_arrow(values, pa.field("object_boxes", t))
+    assert arr.to_pylist()[1][2] == [20, 21, 22, 23]
+    assert np.array_equal(column_values(arr), values)
+    with pytest.raises(ValueError, match="expected shape"):
+        to_arrow(values[:, :2], pa.field("object_boxes", t))
+    feat = lerobot_feature(pa.field("object_boxes", t), list(OBJECTS))
+    assert feat == {"dtype": "int64", "shape": [3, 4], "names": list(OBJECTS)}
+
+
+def test_strings_refuse_nulls():
+    with pytest.raises(ValueError, match="null"):
+        to_arrow(["up", None], pa.field("move", pa.string()))
+
+
+def test_libero_schema_has_the_cot_parts_in_lerobot_dtypes_and_only_libero_writes_them():
+    spec = source_spec(LiberoOptions(images="none", objects=OBJECTS))
+    schema = spec.schema()
+    for name in ("plan", "visible_objects_json", "object_boxes", "object_visible", "object_in_scene",
+                 "subtask_reasoning", "gripper_pixel", "nearest_object", "motion_primitive", "object_positions",
+                 "thought", "subtask", "move", "motion"):
         assert name in schema.names
-    assert schema.field("gripper_pixel").type == pa.list_(pa.int32(), 2)
+    assert schema.field("gripper_pixel").type == pa.list_(pa.int64(), 2)
+    assert schema.field("object_boxes").type == pa.list_(pa.list_(pa.int64(), 4), 3)
+    assert schema.field("object_positions").type == pa.list_(pa.list_(pa.float32(), 3), 3)
+    assert spec.feature_names["object_boxes"] == list(OBJECTS)
+    for f in schema:
+        feat = lerobot_feature(f, spec.feature_names.get(f.name), (128, 128, 3))
+        assert feat["dtype"] in ("float32", "float64", "int64", "bool", "string", "image"), (f.name, feat)
     assert "observation.images.wrist" not in schema.names
-    with_images = source_spec(LiberoOptions(images="jpeg", image_size=128)).schema()
+    with_images = source_spec(LiberoOptions(images="jpeg", image_size=128, objects=OBJECTS)).schema()
     assert {"observation.images.base", "observation.images.wrist"} <= set(with_images.names)
     clevr = frame_schema().arrow_schema("clevrskills", {"state_dim": 9, "action_dim": 7}, True)
-    assert "visible_objects" not in clevr.names and "observation.images.wrist" not in clevr.names
+    assert "object_boxes" not in clevr.names and "observation.images.wrist" not in clevr.names
+
+
+def test_no_column_of_the_schema_is_nullable():
+    assert [f.name for f in frame_schema().fields if f.nullable] == []

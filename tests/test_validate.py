@@ -46,7 +46,7 @@ def test_reports_all_problems_at_once(good, tmp_path, runner):
     t = groups[1]
     si = t.column("subtask_index").to_pylist()
     si[3] = 7
-    t = t.set_column(t.schema.get_field_index("subtask_index"), "subtask_index", pa.array(si, pa.int32()))
+    t = t.set_column(t.schema.get_field_index("subtask_index"), "subtask_index", pa.array(si, pa.int64()))
     imgs = t.column("observation.images.base").to_pylist()
     imgs[0] = {"bytes": b"not a jpeg", "path": None}
     t = t.set_column(t.schema.get_field_index("observation.images.base"), pf.schema_arrow.field("observation.images.base"),

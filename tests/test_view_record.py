@@ -19,7 +19,10 @@ from typer.testing import CliRunner
 
 from annotate.dataset import iter_episode_tables
 from annotate.resources import resource_dir
-from annotate.schema import BOXES_TYPE, IMAGE_TYPE
+from annotate.schema import IMAGE_TYPE
+
+# The boxes type of schema 1.0 datasets (list<struct{name, bbox[4]}>), which the viewer still reads.
+BOXES_TYPE = pa.list_(pa.struct([("name", pa.string()), ("bbox", pa.list_(pa.int32(), 4))]))
 from annotate.viz.dataset import ViewError, open_dataset
 from annotate.viz.readback import RrdContents, read_rrd
 from annotate.viz.record import NO_THOUGHT
@@ -79,7 +82,7 @@ def test_saved_episodes_read_back_frame_by_frame(sample_dataset: Path, tmp_path:
             assert contents.entities[f"{root}/{entity}"].temporal_frames() == frames, entity
 
         # the thought and the prompt, frame by frame, exactly as the dataset has them
-        thoughts = [t if t is not None else NO_THOUGHT for t in table.column("thought").to_pylist()]
+        thoughts = [t if t else NO_THOUGHT for t in table.column("thought").to_pylist()]
         got = per_frame(contents, f"{root}/thought", "TextDocument:text")
         assert [got[f] for f in frames] == thoughts
         prompts = per_frame(contents, f"{root}/task", "TextDocument:text")
@@ -104,11 +107,11 @@ def test_saved_episodes_read_back_frame_by_frame(sample_dataset: Path, tmp_path:
         motion = table.column("motion").to_pylist()
         vectors = contents.entities[f"{root}/world/motion"].at("Arrows3D:vectors")
         origins = contents.entities[f"{root}/world/motion"].at("Arrows3D:origins")
-        assert any(m is not None for m in motion)
         moving = table.column("moving").to_pylist()
-        assert [m is not None for m in motion] == moving  # LIBERO moves on every step, others not
+        assert any(moving) and all(m is not None for m in motion)  # no nulls: [0, 0, 0] off moving steps
         for f in frames:
-            if motion[f] is None:
+            if not moving[f]:
+                assert motion[f] == [0.0, 0.0, 0.0], f
                 assert vectors[f] in (None, []), f
             else:
                 np.testing.assert_allclose(vectors[f], [motion[f]], atol=1e-6)

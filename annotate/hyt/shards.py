@@ -130,11 +130,16 @@ class ShardReader:
                 else:  # no footer statistics: read the two small columns
                     t = pf.read_row_group(rg, columns=["episode_index", "index"])
                     episode, start = int(t.column(0)[0].as_py()), int(t.column(1)[0].as_py())
-                nulls = th_stats.null_count if th_stats is not None and th_stats.has_null_count else None
-                if nulls is None:
-                    thought = pf.read_row_group(rg, columns=["thought"]).column(0)
-                    nulls = thought.null_count
-                out.append(EpisodeLocation(path, rg, episode, start, n, n - int(nulls)))
+                # A frame without a thought holds '' (schema 2.0; null in older datasets): the footer
+                # answers when the group has neither, else the column is read and counted.
+                footer_ok = (th_stats is not None and th_stats.has_null_count and th_stats.null_count == 0
+                             and th_stats.has_min_max and th_stats.min not in ("", b""))
+                if footer_ok:
+                    with_thought = n
+                else:
+                    thought = pf.read_row_group(rg, columns=["thought"]).column(0).to_pylist()
+                    with_thought = sum(1 for x in thought if x)
+                out.append(EpisodeLocation(path, rg, episode, start, n, with_thought))
         return out
 
     @property
@@ -143,7 +148,7 @@ class ShardReader:
 
     @property
     def num_thoughts(self) -> int:
-        """Frames with a non-null thought (from the footers; empty strings count as thoughts here)."""
+        """Frames with a thought (neither '' nor null)."""
         return sum(e.num_thoughts for e in self.episodes)
 
     def columns(self) -> list[str]:

@@ -43,7 +43,7 @@ class ViewColumns:
 def view_columns(dataset: ViewDataset) -> ViewColumns:
     schema = dataset.schema
     images = sorted((f.name for f in schema if is_image_type(f.type)), key=lambda n: (n != BASE_IMAGE, n))
-    boxes = tuple(f.name for f in schema if is_boxes_type(f.type)) if images else ()
+    boxes = tuple(f.name for f in schema if is_boxes_type(f.type) or (f.name == BOXES_JSON and pa.types.is_string(f.type))) if images else ()
     pixel = schema.field(GRIPPER_PIXEL) if GRIPPER_PIXEL in schema.names else None
     gripper_pixel = GRIPPER_PIXEL if images and pixel is not None and _is_vector(pixel.type, 2) else None
 
@@ -73,6 +73,9 @@ def view_columns(dataset: ViewDataset) -> ViewColumns:
 def is_image_type(t: pa.DataType) -> bool:
     """The Hugging Face / LeRobot image convention: struct{bytes: binary, path: string}."""
     return pa.types.is_struct(t) and {f.name for f in t} >= {"bytes", "path"} and pa.types.is_binary(t.field("bytes").type)
+
+
+BOXES_JSON = "visible_objects_json"  # LIBERO's boxes as a JSON string per row (schemas/frame.json)
 
 
 def is_boxes_type(t: pa.DataType) -> bool:

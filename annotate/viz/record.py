@@ -20,6 +20,8 @@ which is what the tests count. Entity paths, all under `episode/<index>/`:
 
 from __future__ import annotations
 
+import json
+
 import zlib
 from dataclasses import dataclass
 from typing import Any
@@ -82,7 +84,7 @@ def log_episode(rec: rr.RecordingStream, table: pa.Table, meta: EpisodeMeta, col
         logged.append(f"{root}/{path}")
 
     # --- text: the thought, the task prompt, the other labels
-    thoughts = [t if t is not None else NO_THOUGHT for t in table.column("thought").to_pylist()]
+    thoughts = [t if t else NO_THOUGHT for t in table.column("thought").to_pylist()]
     send("thought", rr.TextDocument.columns(text=thoughts, media_type=["text/plain"] * n))
     send("task", rr.TextDocument.columns(text=table.column("task_prompt").to_pylist(), media_type=["text/plain"] * n))
     send("labels", rr.TextDocument.columns(text=_labels_markdown(table, columns, meta, n),
@@ -111,6 +113,8 @@ def log_episode(rec: rr.RecordingStream, table: pa.Table, meta: EpisodeMeta, col
         send("world/ee", rr.Points3D.columns(positions=ee, colors=[_color(k) for k in segment_of], radii=[EE_RADIUS] * n))
         if columns.has_motion:
             motion, valid = _vectors(table, "motion")
+            if "moving" in table.column_names:  # motion is [0, 0, 0] where moving is false: no arrow there
+                valid &= table.column("moving").combine_chunks().fill_null(False).to_numpy(zero_copy_only=False)
             rows = np.flatnonzero(valid)
             moves = table.column("move").to_pylist() if "move" in table.column_names else [None] * n
             arrows = rr.Arrows3D.columns(origins=ee[rows], vectors=motion[rows].astype(np.float32),
@@ -136,7 +140,10 @@ def log_episode(rec: rr.RecordingStream, table: pa.Table, meta: EpisodeMeta, col
                                            media_type=[_media_type(blobs[t]) for t in rows]), rows)
     if columns.camera is not None:
         for name in columns.boxes:
-            send(f"camera/{rr.escape_entity_path_part(name)}", _boxes_columns(table.column(name).to_pylist()))
+            rows_of_boxes = table.column(name).to_pylist()
+            if pa.types.is_string(table.schema.field(name).type):  # visible_objects_json
+                rows_of_boxes = [json.loads(r) if r else [] for r in rows_of_boxes]
+            send(f"camera/{rr.escape_entity_path_part(name)}", _boxes_columns(rows_of_boxes))
         if columns.gripper_pixel is not None:
             pixel, valid = _vectors(table, columns.gripper_pixel)
             rows = np.flatnonzero(valid)

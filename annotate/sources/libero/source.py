@@ -88,7 +88,7 @@ def dataset_objects(selected: list[EpisodeRef], suite: str | None) -> tuple[str,
             resolved = tasks.resolve(ref.path, hdf5.open_file(ref.path).attrs, suite)
         except (EpisodeError, ValueError, OSError, KeyError):
             continue  # its episodes are rejected with the reason when they are annotated
-        names.update(dict.fromkeys(resolved.task.scene_objects()))
+        names.update(dict.fromkeys(resolved.task.scene_objects))
     return tuple(names)
 
 

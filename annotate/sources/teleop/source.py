@@ -38,7 +38,7 @@ import pyarrow as pa
 
 from annotate.episode import AnnotatedEpisode, EpisodeError, EpisodeRef, check_finite
 from annotate.motion import MotionThresholds
-from annotate.schema import IMAGE_TYPE, lerobot_type, frame_schema
+from annotate.schema import IMAGE_TYPE, LEROBOT_LANGUAGE_COLUMNS, frame_schema, lerobot_type
 from annotate.sources.teleop import lerobot, plain
 from annotate.sources.teleop.actions import ACTION_NAMES, StillTolerance, filter_no_motion
 from annotate.sources.teleop.columns import Catalog, ColumnError, Pick, extract, resolve_role
@@ -206,7 +206,7 @@ def make_options(layout: InputLayout, specs: dict[str, str | None], **kwargs: An
 def _pass(passthrough: list[Passthrough], source: str, name: str, ftype: pa.DataType) -> None:
     """Pass a source column through as the LeRobot dtype it fits; one with none (nested lists,
     structs, binaries) stays out, since LeRobot could not open a dataset declaring it."""
-    out = lerobot_type(ftype)
+    out = ftype if source in LEROBOT_LANGUAGE_COLUMNS else lerobot_type(ftype)
     if out is not None:
         passthrough.append(Passthrough(source, name, out))
 
