@@ -6,7 +6,9 @@
 #      because SAPIEN 3 rejects Debian 12's Mesa 22 lavapipe and upgrading the system Mesa would
 #      also replace the OpenGL stack MuJoCo renders with;
 #   3. a virtual environment in .venv with torch==2.13.0 (the CPU wheel) installed first, then
-#      the project with every extra.
+#      the project with every extra;
+#   4. .venv-lerobot: the real lerobot 0.6.1 on Python 3.12 for tests/test_lerobot_compat.py
+#      (scripts/setup_lerobot.sh; about 6 GB and 10 minutes once; HYT_SETUP_LEROBOT=0 skips it).
 # Re-running it only installs what is missing. HYT_SETUP_EXTRAS overrides the extras ("all").
 set -euo pipefail
 
@@ -77,5 +79,8 @@ fi
 if "$repo/.venv/bin/python" -c "import libero.libero" 2>/dev/null; then
   # LIBERO renders headless through EGL (else OSMesa); fail here, not in the first annotate run.
   log "LIBERO headless rendering: $(cd "$repo" && "$repo/.venv/bin/python" -c 'from annotate.sim.libero import gl; print(gl.configure())')"
+fi
+if [ "${HYT_SETUP_LEROBOT:-1}" != 0 ]; then
+  "$repo/scripts/setup_lerobot.sh"
 fi
 log "ready: $repo/.venv (lavapipe: $lavapipe)"
