@@ -12,6 +12,7 @@ import json
 import os
 import subprocess
 import sys
+import time
 import traceback
 from pathlib import Path
 
@@ -19,11 +20,14 @@ CHUNK = 10
 
 
 def _try(results: dict, name: str, fn) -> None:
+    start = time.perf_counter()
     try:
         results[name] = {"ok": True, **(fn() or {})}
     except Exception as exc:  # reported, not raised: the test names the failing operation
         results[name] = {"ok": False, "error": f"{type(exc).__name__}: {exc}",
                          "traceback": traceback.format_exc(limit=8)[-3000:]}
+    results[name]["seconds"] = round(time.perf_counter() - start, 1)
+    print(f"[probe] {name}: {'ok' if results[name]['ok'] else 'FAILED'} in {results[name]['seconds']} s", file=sys.stderr)
 
 
 def _nones(item: dict) -> list[str]:
@@ -80,8 +84,11 @@ def main() -> None:
         bindir = Path(sys.executable).parent
         cmd = [str(bindir / "lerobot-train"), "--dataset.repo_id=local/hyt", f"--dataset.root={root}",
                "--policy.type=act", "--policy.device=cpu", "--policy.push_to_hub=false", "--steps=2",
+               # ACT's one default that needs the network (ImageNet ResNet-18 weights from
+               # download.pytorch.org); everything else, use_imagenet_stats included, is default.
+               "--policy.pretrained_backbone_weights=null",
                "--batch_size=2", "--num_workers=0", "--save_checkpoint=false", "--wandb.enable=false",
-               "--eval_freq=0", "--log_freq=1", f"--output_dir={out}"]
+               "--log_freq=1", f"--output_dir={out}"]
         p = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env={**os.environ, "HF_HUB_OFFLINE": "1"})
         if p.returncode != 0:
             raise RuntimeError(f"lerobot-train exited {p.returncode}: {(p.stdout + p.stderr)[-2500:]}")

@@ -56,9 +56,11 @@ def _check(results: dict) -> None:
     assert results["viz"]["rrd_bytes"] > 0
 
 
+# 96 px frames: LeRobot decodes every frame of a chunk's rows (images included) per query, so the
+# image size sets the test's time; the LIBERO sample's size is its own (128 px).
 @pytest.mark.parametrize("source, extra", [
-    ("clevrskills", ()),
-    ("teleop", ("--input", str(REPO / "data_samples" / "teleop" / "plain"))),
+    ("clevrskills", ("--image-size", "96")),
+    ("teleop", ("--input", str(REPO / "data_samples" / "teleop" / "plain"), "--image-size", "96")),
 ])
 def test_lerobot_trains_on_output(source: str, extra: tuple[str, ...], tmp_path: Path) -> None:
     out = tmp_path / source
