@@ -43,9 +43,11 @@ def test_annotates_everything_and_validates(clevr_input, tmp_path, runner):
     # one row group per episode, contiguous global index
     assert pq.ParquetFile(data_files(out)[0]).num_row_groups == 6
     np.testing.assert_array_equal(df["index"], np.arange(len(df)))
-    # every row of a moving subtask has a direction, every other row has none
-    assert (df["move"].notna() == df["moving"]).all()
-    assert set(df["move"].dropna()) <= set(PHRASES)
+    # every row of a moving subtask has a direction, every other row '' and motion [0, 0, 0]: no nulls
+    assert not df.isna().any().any()
+    assert ((df["move"] != "") == df["moving"]).all()
+    assert set(df.loc[df.moving, "move"]) <= set(PHRASES)
+    assert (np.stack(df.loc[~df.moving, "motion"]) == 0).all()
     assert (df.loc[df.moving, "thought"] == df.loc[df.moving, "subtask"] + ", move: " + df.loc[df.moving, "move"]).all()
     assert (df.loc[~df.moving, "thought"] == df.loc[~df.moving, "subtask"]).all()
     assert df["task_prompt"].str.match(r"^What should the robot do to .+\?$").all()

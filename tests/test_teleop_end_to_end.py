@@ -76,7 +76,7 @@ def test_sample_labels_follow_the_papers_subtasks_and_motion(samples_out: Path) 
         assert seen == order
         for th, st, mv, moving in zip(d["thought"], d["subtask"], d["move"], d["moving"]):
             assert th == (f"{st}, move: {mv}" if moving else st)
-        kf = {k: i for i, k in enumerate(d["keyframe"]) if k is not None}
+        kf = {k: i for i, k in enumerate(d["keyframe"]) if k}
         assert kf["grasp"] == row["hyt/grasp_step"] and kf["near_release"] == row["hyt/near_release_step"]
         assert d["subtask"][row["hyt/grasp_step"]] == order[2]
         assert d["gripper_closed"][row["hyt/grasp_step"]] and not d["gripper_closed"][0]
