@@ -36,6 +36,7 @@ def _annotate(source: str, out: Path, *extra: str) -> None:
 def _probe(root: Path, work: Path) -> dict:
     if not LEROBOT_PYTHON.exists():
         pytest.fail(f"{LEROBOT_PYTHON} is missing: run scripts/setup.sh (or scripts/setup_lerobot.sh) first")
+    work.mkdir(parents=True, exist_ok=True)
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "HF_LEROBOT_HOME": str(work / "hf_lerobot"),
            "HF_HOME": str(work / "hf"), "WANDB_MODE": "disabled", "CUDA_VISIBLE_DEVICES": "",
            "PYTHONPATH": ""}
