@@ -83,8 +83,8 @@ class ImageStats:
     def add(self, pixels: np.ndarray) -> None:
         """One frame's (3, N) uint8 pixels."""
         self.images += 1
-        for c in range(3):
-            self.hist[c] += np.bincount(pixels[c], minlength=256)
+        offset = (np.arange(3, dtype=np.uint16) * 256)[:, None]  # one bincount for all three channels
+        self.hist += np.bincount((pixels.astype(np.uint16) + offset).ravel(), minlength=768).reshape(3, 256)
 
     def merge(self, other: ImageStats) -> None:
         self.images += other.images
