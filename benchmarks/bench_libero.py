@@ -68,7 +68,7 @@ def quality(root: Path, orientation: Orientation) -> dict[str, list[float]]:
             vis = np.array(truth["visible"], dtype=bool)
             objs = truth["objects"]
             ious = []
-            for t, row in enumerate(ep.columns["visible_objects"]):
+            for t, row in enumerate(map(json.loads, ep.columns["visible_objects_json"])):
                 got = {b["name"]: np.array(b["bbox"]) for b in row}
                 for k, name in enumerate(objs):
                     if vis[t, k]:

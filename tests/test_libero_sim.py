@@ -44,7 +44,7 @@ def _check_against_truth(ep, truth: dict, size: int, max_start_error: int = 3) -
     visible = np.array(truth["truth"]["visible"], dtype=bool)
     names = truth["truth"]["objects"]
     ious = []
-    for t, row in enumerate(ep.columns["visible_objects"]):
+    for t, row in enumerate(map(json.loads, ep.columns["visible_objects_json"])):
         got = {b["name"]: b["bbox"] for b in row}
         for k, name in enumerate(names):
             if visible[t, k]:
@@ -82,7 +82,7 @@ def test_sample_labels_match_the_simulator_truth(sample_episode):
         assert lines[0] == f"PLAN: {c['plan'][i]}" and lines[3] == f"SUBTASK: {c['subtask'][i]}"
         assert lines[4] == f"MOVE: {c['motion_primitive'][i]}"
         assert lines[5] == f"GRIPPER POSITION: [{c['gripper_pixel'][i][0]}, {c['gripper_pixel'][i][1]}]"
-        assert all(f"{b['name']}: [{','.join(map(str, b['bbox']))}]" in lines[1] for b in c["visible_objects"][i])
+        assert all(f"{b['name']}: [{','.join(map(str, b['bbox']))}]" in lines[1] for b in json.loads(c["visible_objects_json"][i]))
     # The grasp happens at the bowl; the frames are stored raw and written raw[::-1, ::-1].
     pick = next(s for s in ep.segments if s.kind == "pick")
     assert c["nearest_object"][pick.stop - 1] == "akita_black_bowl_1"
@@ -149,8 +149,9 @@ def test_cli_annotates_the_good_and_rejects_the_bad(tmp_path: Path, sample_episo
     assert validate_dataset(out) == []
     table = pq.read_table(next((out / "data").rglob("*.parquet")))
     assert table.num_rows == 121
-    assert table.schema.field("visible_objects").type.value_type.names == ["name", "bbox"]
     info = json.loads((out / "meta" / "info.json").read_text())
+    assert str(table.schema.field("visible_objects_json").type) == "string"
+    assert info["features"]["object_boxes"]["shape"] == [len(info["features"]["object_boxes"]["names"]), 4]
     assert info["features"]["observation.images.base"]["shape"] == [128, 128, 3]
     assert info["features"]["observation.images.wrist"]["shape"] == [128, 128, 3]
     assert info["robot_type"] == "panda" and info["fps"] == 20

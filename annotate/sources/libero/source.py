@@ -311,8 +311,9 @@ def _columns(ref: EpisodeRef, options: LiberoOptions, resolved: tasks.ResolvedTa
         thoughts[i] = cot.compose(plan_str, cot.visible_objects_text(names, boxes[i], vis), str(reasoning[seg_of_step[i]]),
                                   str(texts[seg_of_step[i]]), str(prims.text[i]), pixels[i].tolist())
     state = _state(demo, labels)
-    slot = _object_slots(names, options.objects, ref.path)
-    k_all = len(options.objects)
+    objects = options.objects or tuple(names)  # a caller outside a run: this scene's own objects
+    slot = _object_slots(names, objects, ref.path)
+    k_all = len(objects)
     visible = np.zeros((t, k_all), dtype=bool)
     visible[:, slot] = labels.visible
     object_boxes = np.zeros((t, k_all, 4), dtype=np.int64)
