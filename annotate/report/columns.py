@@ -16,7 +16,7 @@ from typing import Any
 
 import pyarrow as pa
 
-BOX_COLUMNS = ("visible_objects", "object_boxes")
+BOX_COLUMNS = ("visible_objects_json", "visible_objects")
 POINT_COLUMNS = ("object_positions",)
 _MAX_ITEMS = 256  # objects per frame: more is not a scene, it is an attack on memory
 

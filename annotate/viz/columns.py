@@ -84,6 +84,9 @@ def is_image_type(t: pa.DataType) -> bool:
     return pa.types.is_struct(t) and {f.name for f in t} >= {"bytes", "path"} and pa.types.is_binary(t.field("bytes").type)
 
 
+BOXES_JSON = "visible_objects_json"  # LIBERO's boxes as a JSON string per row (schemas/frame.json)
+
+
 def is_boxes_type(t: pa.DataType) -> bool:
     """Labelled pixel boxes: list<struct{name: string, bbox: int[4]}> (schemas/frame.json 'boxes')."""
     if not (pa.types.is_list(t) or pa.types.is_large_list(t)) or not pa.types.is_struct(t.value_type):
