@@ -40,7 +40,7 @@ import pyarrow.parquet as pq
 
 from annotate import __version__
 from annotate.schema import IMAGE_TYPE, feature_shape, frame_schema, hf_feature, is_numeric, leaf_type, lerobot_feature
-from annotate.stats import ImageStats, RunningStats, episode_stats, image_episode_stats, image_values
+from annotate.stats import ImageStats, RunningStats, episode_stats, image_episode_stats
 
 STAGING = ".staging"
 MANIFEST = "meta/manifest.json"

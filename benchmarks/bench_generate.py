@@ -62,7 +62,7 @@ def main() -> None:
     print(f"load average after:  {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
 
     print("\nthroughput")
-    print(f"| mode | demos | tries | wall s | demos/s | steps | ms/step (one worker's view) |")
+    print("| mode | demos | tries | wall s | demos/s | steps | ms/step (one worker's view) |")
     print("|---|---:|---:|---:|---:|---:|---:|")
     for name, s in (("state-only", state), (f"rendered {args.image_size}px x2 cams", rendered)):
         print(f"| {name} | {s.written} | {s.attempts} | {s.elapsed_s:.1f} | {s.demos_per_s:.3f} | {s.steps} | {s.seconds_per_step * 1000:.1f} |")

@@ -67,7 +67,7 @@ def main() -> None:
         row("bundled ClevrSkills (images)", root / "cs", root / "cs.html", None)
         row("bundled teleop lerobot_v3", root / "teleop" / "lerobot_v3", root / "t3.html", None)
         row("bundled teleop plain", root / "teleop" / "plain", root / "tp.html", None)
-        row(f"kinematic ClevrSkills, labels only", root / "kin", root / "kin.html", args.draw or None)
+        row("kinematic ClevrSkills, labels only", root / "kin", root / "kin.html", args.draw or None)
 
 
 if __name__ == "__main__":

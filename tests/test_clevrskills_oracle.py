@@ -1,6 +1,5 @@
 """Oracle subtasks: segment boundaries, solver classes and texts recovered from the trace."""
 
-import numpy as np
 import pytest
 
 from annotate.sources.clevrskills import kinematic

@@ -9,7 +9,6 @@ import time
 from pathlib import Path
 from urllib.parse import urlparse
 
-import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest

@@ -24,7 +24,6 @@ which is what the tests count. Entity paths, all under `episode/<index>/`:
 
 from __future__ import annotations
 
-import json
 import re
 import zlib
 from dataclasses import dataclass
