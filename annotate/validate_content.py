@@ -20,11 +20,11 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from PIL import Image
 
-from annotate.dataset import MANIFEST, STATS_FEATURES, dataset_files, sha256_file
-from annotate.stats import HIST_BINS, RunningStats, episode_stats
+from annotate.dataset import INDEX_COLUMNS, MANIFEST, column_values, dataset_files, sha256_file
+from annotate.schema import IMAGE_TYPE, feature_shape, is_numeric
+from annotate.stats import HIST_BINS, ImageStats, RunningStats, episode_stats, image_episode_stats
 from annotate.video import jpeg_size
 
-SCALAR_STATS = ("timestamp", "frame_index", "episode_index", "index", "task_index")
 # min / max / mean / std / count come out bit-identical when recomputed from the same float32
 # values in the same order; this only absorbs the last bit of a JSON round trip.
 _EXACT = {"rtol": 1e-9, "atol": 1e-12}
@@ -111,35 +111,72 @@ def check_stats(root: Path, files: list[Path], stats: dict[str, Any], episodes_m
     """Recompute meta/stats.json and the per-episode stats/... columns from the data, with the
     writer's own code (annotate.stats), and report every value that differs.
 
-    Two column-projected passes over the files, as the writer makes two over its episodes: the
-    first finds each feature's range, which fixes the quantile histograms of the second."""
-    vector = [n for n in STATS_FEATURES if n in stats]
-    columns = [*vector, *(n for n in SCALAR_STATS if n in stats)]
+    Every numeric feature and every camera the writer gave statistics is recomputed. Two
+    column-projected passes over the files, as the writer makes two over its episodes: the first
+    finds each feature's range, which fixes the quantile histograms of the second."""
+    schema = _data_schema(files)
+    if schema is None:
+        return  # no readable data file: the Parquet check says so
+    numeric = [f for f in schema if is_numeric(f.type) and f.name in stats]
+    cameras = [f.name for f in schema if f.type == IMAGE_TYPE and f.name in stats]
+    names = [f.name for f in numeric]
     ranges: dict[str, list[np.ndarray]] = {}
-    for _, table in _row_groups(files, columns):
-        for name in vector:
-            v = _values(table, name)
-            if not len(v):
+    for _, table in _row_groups(files, names):
+        for f in numeric:
+            if f.name not in table.column_names or not len(table):
                 continue  # the column is missing: the schema check says so
+            v = column_values(table.column(f.name)).reshape(len(table), -1)
             lo, hi = v.min(axis=0), v.max(axis=0)
-            if name in ranges:
-                lo, hi = np.minimum(ranges[name][0], lo), np.maximum(ranges[name][1], hi)
-            ranges[name] = [lo, hi]
-    running = {n: RunningStats(*ranges[n]) for n in vector if n in ranges}
-    running.update({n: RunningStats() for n in columns if n not in vector})
+            if f.name in ranges:
+                lo, hi = np.minimum(ranges[f.name][0], lo), np.maximum(ranges[f.name][1], hi)
+            ranges[f.name] = [lo, hi]
+    for name in INDEX_COLUMNS:  # the writer bounds the index columns' histograms from 0
+        if name in ranges:
+            ranges[name][0] = np.zeros_like(ranges[name][0])
+    running = {f.name: RunningStats(*ranges[f.name]) for f in numeric if f.name in ranges}
+    images = {name: ImageStats() for name in cameras}
     skipped: list[int] = []
-    for episode, table in _row_groups(files, columns, skipped):
-        for name, rs in running.items():
-            v = _values(table, name)
-            if not len(v) or v.shape[1] != rs.dims:
-                continue  # a missing column or one of another width: the schema check says so
-            rs.add(v)
-            if name in vector and episodes_meta is not None and episode < len(episodes_meta):
-                _compare_episode(root, episodes_meta[episode], episode, name, episode_stats(v), problems)
+    for episode, table in _row_groups(files, names + cameras, skipped):
+        row = episodes_meta[episode] if episodes_meta is not None and episode < len(episodes_meta) else None
+        for f in numeric:
+            rs = running.get(f.name)
+            if rs is None or f.name not in table.column_names:
+                continue
+            values = column_values(table.column(f.name))
+            if values.reshape(len(table), -1).shape[1] != rs.dims:
+                continue  # a column of another width: the schema check says so
+            rs.add(values.reshape(len(table), -1))
+            if row is not None:
+                _compare_episode(root, row, episode, f.name, episode_stats(values, feature_shape(f.type)), problems)
+        for name in cameras:
+            if name not in table.column_names:
+                continue
+            try:
+                ep_images = image_episode_stats(table.column(name).combine_chunks().field("bytes").to_pylist())
+            except Exception:  # an undecodable frame: the image check names it
+                skipped.append(episode)
+                continue
+            images[name].merge(ep_images)
+            if row is not None:
+                _compare_episode(root, row, episode, name, ep_images.to_json(), problems)
     if skipped:  # the totals cannot be recomputed; the unreadable data is reported by the Parquet check
         return
-    for name, rs in running.items():
-        _compare(f"{root / 'meta' / 'stats.json'}: {name}", stats[name], rs.to_json(), rs, problems)
+    for f in numeric:
+        if f.name in running:
+            rs = running[f.name]
+            _compare(f"{root / 'meta' / 'stats.json'}: {f.name}", stats[f.name], rs.to_json(feature_shape(f.type)), rs,
+                     problems)
+    for name in cameras:
+        _compare(f"{root / 'meta' / 'stats.json'}: {name}", stats[name], images[name].to_json(), None, problems)
+
+
+def _data_schema(files: list[Path]) -> pa.Schema | None:
+    for path in files:
+        try:
+            return pq.read_schema(path)
+        except Exception:
+            continue
+    return None
 
 
 def _row_groups(files: list[Path], columns: list[str], skipped: list[int] | None = None):
@@ -177,13 +214,14 @@ def _values(table: pa.Table, name: str) -> np.ndarray:
     return col.to_numpy(zero_copy_only=False).astype(np.float64).reshape(n, 1)
 
 
-def _compare(where: str, stored: Any, recomputed: dict[str, list[float]], rs: RunningStats, problems: Problems) -> None:
+def _compare(where: str, stored: Any, recomputed: dict[str, list[float]], rs: RunningStats | None,
+             problems: Problems) -> None:
     if not isinstance(stored, dict):
         problems.add("stats", f"{where}: not an object of statistics")
         return
     # Quantiles come from a histogram whose range the writer took from the values before the float32
     # cast, so they may move by a bin; a changed value moves min / max / mean / std exactly.
-    width = (rs.hi - rs.lo) / HIST_BINS if rs.lo is not None else 0.0
+    width = (rs.hi - rs.lo) / HIST_BINS if rs is not None and rs.lo is not None else 0.0
     for key, want in recomputed.items():
         got = stored.get(key)
         try:
