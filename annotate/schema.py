@@ -42,6 +42,7 @@ class FieldSpec:
     sources: tuple[str, ...]
     optional: bool
     description: str
+    needs_images: tuple[str, ...] = ()  # sources that write the column only with images
 
     def applies_to(self, source: str) -> bool:
         return "*" in self.sources or source in self.sources
@@ -73,6 +74,8 @@ class FrameSchema:
         out = []
         for spec in self.fields:
             if not spec.applies_to(source) or (spec.optional and not with_images and spec.type == "image"):
+                continue
+            if not with_images and source in spec.needs_images:
                 continue
             # Every Parquet field is declared nullable, as Hugging Face datasets and LeRobot write
             # them (datasets only honours the stored features when the fields match its own);
@@ -159,6 +162,7 @@ def frame_schema() -> FrameSchema:
             sources=tuple(f["sources"]),
             optional=bool(f.get("optional", False)),
             description=f["description"],
+            needs_images=tuple(f.get("needs_images", ())),
         )
         for f in raw["fields"]
     )

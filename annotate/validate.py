@@ -84,8 +84,8 @@ def expected_schema(info: dict[str, Any]) -> tuple[pa.Schema, list[str]]:
     own pass-through features (declared in info.json, not in schemas/frame.json)."""
     feats = info["features"]
     dims = {"state_dim": feats["observation.state"]["shape"][0], "action_dim": feats["action"]["shape"][0]}
-    if "object_boxes" in feats:  # LIBERO: the dataset's object list
-        dims["num_objects"] = feats["object_boxes"]["shape"][0]
+    if "object_positions" in feats:  # the dataset's object list (LIBERO, ClevrSkills)
+        dims["num_objects"] = feats["object_positions"]["shape"][0]
     source = info["hyt_annotate"]["source"]
     with_images = any(f.get("dtype") == "image" for f in feats.values())
     schema = frame_schema().arrow_schema(source, dims, with_images)

@@ -20,11 +20,11 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from PIL import Image
 
-from annotate.dataset import MANIFEST, STATS_FEATURES, dataset_files, sha256_file
+from annotate.dataset import MANIFEST, column_values, dataset_files, sha256_file
+from annotate.schema import is_numeric
 from annotate.stats import HIST_BINS, RunningStats, episode_stats
 from annotate.video import jpeg_size
 
-SCALAR_STATS = ("timestamp", "frame_index", "episode_index", "index", "task_index")
 # min / max / mean / std / count come out bit-identical when recomputed from the same float32
 # values in the same order; this only absorbs the last bit of a JSON round trip.
 _EXACT = {"rtol": 1e-9, "atol": 1e-12}
@@ -113,10 +113,9 @@ def check_stats(root: Path, files: list[Path], stats: dict[str, Any], episodes_m
 
     Two column-projected passes over the files, as the writer makes two over its episodes: the
     first finds each feature's range, which fixes the quantile histograms of the second."""
-    vector = [n for n in STATS_FEATURES if n in stats]
-    columns = [*vector, *(n for n in SCALAR_STATS if n in stats)]
+    vector = [n for n in _numeric_columns(files) if n in stats]  # the writer's: every numeric feature
     ranges: dict[str, list[np.ndarray]] = {}
-    for _, table in _row_groups(files, columns):
+    for _, table in _row_groups(files, vector):
         for name in vector:
             v = _values(table, name)
             if not len(v):
@@ -126,15 +125,14 @@ def check_stats(root: Path, files: list[Path], stats: dict[str, Any], episodes_m
                 lo, hi = np.minimum(ranges[name][0], lo), np.maximum(ranges[name][1], hi)
             ranges[name] = [lo, hi]
     running = {n: RunningStats(*ranges[n]) for n in vector if n in ranges}
-    running.update({n: RunningStats() for n in columns if n not in vector})
     skipped: list[int] = []
-    for episode, table in _row_groups(files, columns, skipped):
+    for episode, table in _row_groups(files, vector, skipped):
         for name, rs in running.items():
             v = _values(table, name)
             if not len(v) or v.shape[1] != rs.dims:
                 continue  # a missing column or one of another width: the schema check says so
             rs.add(v)
-            if name in vector and episodes_meta is not None and episode < len(episodes_meta):
+            if episodes_meta is not None and episode < len(episodes_meta):
                 _compare_episode(root, episodes_meta[episode], episode, name, episode_stats(v), problems)
     if skipped:  # the totals cannot be recomputed; the unreadable data is reported by the Parquet check
         return
@@ -167,14 +165,23 @@ def _row_groups(files: list[Path], columns: list[str], skipped: list[int] | None
             episode += 1
 
 
+def _numeric_columns(files: list[Path]) -> list[str]:
+    """The numeric and boolean columns of the first readable data file (cameras' statistics are
+    sampled JPEG pixels, not recomputed here)."""
+    for path in files:
+        try:
+            schema = pq.read_schema(path)
+        except Exception:
+            continue
+        return [f.name for f in schema if is_numeric(f.type)]
+    return []
+
+
 def _values(table: pa.Table, name: str) -> np.ndarray:
-    if name not in table.column_names:
+    if name not in table.column_names or not is_numeric(table.schema.field(name).type):
         return np.zeros((0, 1))
-    col = table.column(name).combine_chunks()
-    n = len(col)
-    if pa.types.is_fixed_size_list(col.type):
-        return col.flatten().to_numpy(zero_copy_only=False).astype(np.float64).reshape(n, -1)
-    return col.to_numpy(zero_copy_only=False).astype(np.float64).reshape(n, 1)
+    v = column_values(table.column(name))
+    return v.reshape(len(v), -1)
 
 
 def _compare(where: str, stored: Any, recomputed: dict[str, list[float]], rs: RunningStats, problems: Problems) -> None:

@@ -32,7 +32,7 @@ def test_strings_refuse_nulls():
         to_arrow(["up", None], pa.field("move", pa.string()))
 
 
-def test_libero_schema_has_the_cot_parts_in_lerobot_dtypes_and_only_libero_writes_them():
+def test_libero_schema_has_the_cot_parts_in_lerobot_dtypes_and_clevrskills_shares_only_the_object_columns():
     spec = source_spec(LiberoOptions(images="none", objects=OBJECTS))
     schema = spec.schema()
     for name in ("plan", "visible_objects_json", "object_boxes", "object_visible", "object_in_scene",
@@ -49,8 +49,14 @@ def test_libero_schema_has_the_cot_parts_in_lerobot_dtypes_and_only_libero_write
     assert "observation.images.wrist" not in schema.names
     with_images = source_spec(LiberoOptions(images="jpeg", image_size=128, objects=OBJECTS)).schema()
     assert {"observation.images.base", "observation.images.wrist"} <= set(with_images.names)
-    clevr = frame_schema().arrow_schema("clevrskills", {"state_dim": 9, "action_dim": 7}, True)
-    assert "object_boxes" not in clevr.names and "observation.images.wrist" not in clevr.names
+    dims = {"state_dim": 9, "action_dim": 7, "num_objects": 3}
+    clevr = frame_schema().arrow_schema("clevrskills", dims, True)
+    assert "plan" not in clevr.names and "observation.images.wrist" not in clevr.names
+    for name in ("visible_objects_json", "object_boxes", "object_visible", "object_in_scene", "object_positions"):
+        assert clevr.field(name).type == schema.field(name).type  # one form for both sources
+    labels_only = frame_schema().arrow_schema("clevrskills", dims, False)
+    assert {"object_in_scene", "object_positions"} <= set(labels_only.names)  # positions always
+    assert not {"visible_objects_json", "object_boxes", "object_visible"} & set(labels_only.names)  # boxes need images
 
 
 def test_no_column_of_the_schema_is_nullable():

@@ -64,7 +64,13 @@ def clevrskills(
     if not refs:
         no_episodes(input_path, "traj_* episode folders", listing_rejects)
     selected = select_or_fail(refs, demos, seed, input_path)
-    options = source.ClevrSkillsOptions(images=images.value, image_size=image_size, thresholds=thresholds)
+    from annotate.sources.clevrskills.objects import dataset_objects
+
+    try:
+        objects = dataset_objects(selected)
+    except ValueError as exc:
+        fail(str(exc))
+    options = source.ClevrSkillsOptions(images=images.value, image_size=image_size, thresholds=thresholds, objects=objects)
     summary = run_or_fail(source.source_spec(options), selected, refs=refs, listing_rejects=listing_rejects,
                           input_path=input_path, out_path=out_path, demos=demos, seed=seed, workers=workers,
                           file_mb=file_mb, overwrite=overwrite, quiet=quiet,

@@ -109,9 +109,13 @@ def libero(
         fail(f"the demos under {input_path} store no obs/agentview_rgb frames; use --images none for labels only")
     image_size = int(max(sizes, key=lambda s: sizes[s])) if sizes else 128
     selected = select_or_fail(refs, demos, seed, input_path)
+    try:
+        objects = source.dataset_objects(selected, suite)
+    except ValueError as exc:
+        fail(str(exc))
     options = source.LiberoOptions(images=images.value, orientation=image_orientation, boxes=boxes.value,
                                    horizon=motion_horizon, thresholds=thresholds, image_size=image_size, suite=suite,
-                                   objects=source.dataset_objects(selected, suite))
+                                   objects=objects)
     planner = None
     if llm is not None:
         from dataclasses import replace

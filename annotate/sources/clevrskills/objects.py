@@ -1,9 +1,9 @@
 """Where the objects are, for the viewer and the report: ClevrSkills' projected mesh boxes of
 the base camera (`extra/actor_mesh_bbox/base_camera/<name>_<id>.npy`) and the actors' world
-positions (`extra/actors.npy`), as two optional columns.
+positions (`extra/actors.npy`), in the dataset-wide object columns of annotate.objects.
 
 Both are read defensively (exact shapes, finite values, a bounded number of objects, regular
-files inside the demo folder); a demo without them gets empty lists, since they are a help for
+files inside the demo folder); a demo without them gets false masks, since they are a help for
 inspecting labels, not labels. Actors in actors.npy are in creation order, which is the order
 of their ids (`yellow cube_13` before `green hexagon_14`).
 """
@@ -15,6 +15,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from annotate import safe_io
+from annotate.episode import EpisodeError, EpisodeRef
+from annotate.objects import bounded_object_list
+from annotate.objects import object_columns as shared_columns
+from annotate.sources.clevrskills import native
 
 BOX_DIR = "extra/actor_mesh_bbox/base_camera"
 ACTORS = "extra/actors.npy"
@@ -54,36 +60,65 @@ def _load(path: Path) -> np.ndarray | None:
     return arr if np.issubdtype(arr.dtype, np.number) and np.isfinite(arr).all() else None
 
 
+def slot_names(folder: Path, info: dict[str, Any]) -> tuple[list[str], list[str]]:
+    """("<name>_<id>" of every object in id order, the name each has in the dataset's object
+    list). Ids differ between demos, so the list names objects by what they are ("yellow
+    cube"); a second object of the same kind in one demo is "yellow cube 2"."""
+    ids = _object_names(folder, info)
+    seen: dict[str, int] = {}
+    names = []
+    for n in ids:
+        base = display_name(n)
+        seen[base] = seen.get(base, 0) + 1
+        names.append(base if seen[base] == 1 else f"{base} {seen[base]}")
+    return ids, names
+
+
+def dataset_objects(selected: list[EpisodeRef]) -> tuple[str, ...]:
+    """The union of the selected demos' objects, in the order they first appear (demos in
+    selection order, each demo's objects in id order): the slots of the object columns.
+
+    Why before the run: LeRobot features have one fixed shape, so every row needs the same slots."""
+    names: dict[str, None] = {}
+    for ref in selected:
+        try:
+            info = safe_io.load_json(ref.path / native.INFO, ref.path)
+        except (EpisodeError, safe_io.InputFileError):
+            continue  # its episode is rejected with the reason when it is annotated
+        if isinstance(info, dict):
+            names.update(dict.fromkeys(slot_names(ref.path, info)[1]))
+    return bounded_object_list(names, "the selected ClevrSkills demos")
+
+
 def object_columns(folder: Path, info: dict[str, Any], num_steps: int, video_size: tuple[int, int] | None,
-                   image_size: int | None) -> dict[str, list[list[dict[str, Any]]]]:
-    """`object_positions` per step, and `visible_objects` (boxes in the stored image's pixels)
-    when images are stored (`image_size`) and the video's size is known."""
-    names = _object_names(folder, info)
-    out: dict[str, list[list[dict[str, Any]]]] = {}
+                   image_size: int | None, objects: tuple[str, ...]) -> dict[str, Any]:
+    """The object columns (annotate.objects) of one demo: positions from actors.npy (no slot in
+    the scene when it is missing or malformed), and boxes in the stored image's pixels when
+    images are stored (`image_size`); a box is visible when its mesh box overlaps the frame."""
+    ids, names = slot_names(folder, info)
+    objects = objects or tuple(names)  # a caller outside a run: this demo's own objects
+    positions = None
     actors = _load(folder / ACTORS)
-    points: list[list[dict[str, Any]]] = [[] for _ in range(num_steps)]
-    if actors is not None and actors.ndim == 2 and actors.shape[0] >= num_steps and actors.shape[1] == _ACTOR_WIDTH * len(names):
-        for t in range(num_steps):
-            points[t] = [{"name": display_name(n), "xyz": actors[t, _ACTOR_WIDTH * k:_ACTOR_WIDTH * k + 3].astype(np.float32).tolist()}
-                         for k, n in enumerate(names)]
-    out["object_positions"] = points
+    if actors is not None and actors.ndim == 2 and actors.shape[0] >= num_steps and actors.shape[1] == _ACTOR_WIDTH * len(ids):
+        cols = np.array([_ACTOR_WIDTH * k + i for k in range(len(ids)) for i in range(3)], dtype=np.int64)
+        positions = actors[:num_steps][:, cols].reshape(num_steps, len(ids), 3).astype(np.float32)
     if image_size is None:
-        return out
-    boxes: list[list[dict[str, Any]]] = [[] for _ in range(num_steps)]
+        return shared_columns(names, objects, folder, num_steps, positions)
+    boxes = np.zeros((num_steps, len(ids), 4), dtype=np.int64)
+    visible = np.zeros((num_steps, len(ids)), dtype=bool)
     if video_size is not None:
         sx, sy = image_size / video_size[0], image_size / video_size[1]
-        for n in names:
+        for k, n in enumerate(ids):
             arr = _load(folder / BOX_DIR / f"{n}.npy")
             if arr is None or arr.shape[1:] != (2, 3) or arr.shape[0] < num_steps:
                 continue
-            for t in range(num_steps):
-                (x1, y1, _), (x2, y2, _) = arr[t]
-                b = [int(np.floor(x1 * sx)), int(np.floor(y1 * sy)), int(np.ceil(x2 * sx)) - 1, int(np.ceil(y2 * sy)) - 1]
-                b = [min(max(v, 0), image_size - 1) for v in b]
-                if x2 > 0 and y2 > 0 and x1 < video_size[0] and y1 < video_size[1] and b[2] >= b[0] and b[3] >= b[1]:
-                    boxes[t].append({"name": display_name(n), "bbox": b})
-    out["visible_objects"] = boxes
-    return out
+            (x1, y1), (x2, y2) = arr[:num_steps, 0, :2].T, arr[:num_steps, 1, :2].T
+            b = np.stack([np.floor(x1 * sx), np.floor(y1 * sy), np.ceil(x2 * sx) - 1, np.ceil(y2 * sy) - 1], axis=1)
+            b = np.clip(b, 0, image_size - 1).astype(np.int64)
+            visible[:, k] = ((x2 > 0) & (y2 > 0) & (x1 < video_size[0]) & (y1 < video_size[1])
+                             & (b[:, 2] >= b[:, 0]) & (b[:, 3] >= b[:, 1]))
+            boxes[:, k] = b
+    return shared_columns(names, objects, folder, num_steps, positions, boxes, visible)
 
 
 def video_size(path: Path) -> tuple[int, int] | None:

@@ -18,6 +18,7 @@ import numpy as np
 from annotate import safe_io
 from annotate.episode import AnnotatedEpisode, EpisodeError, EpisodeRef
 from annotate.motion import MotionThresholds
+from annotate.objects import feature_names as object_feature_names
 from annotate.sources.clevrskills import native
 from annotate.sources.clevrskills.objects import object_columns, video_size
 from annotate.sources.clevrskills.oracle import oracle_segments, resolve_placeholders
@@ -48,10 +49,12 @@ class ClevrSkillsOptions:
     images: str = "jpeg"  # jpeg | none
     image_size: int = 224
     thresholds: MotionThresholds = MotionThresholds()
+    # The dataset's object list (objects.dataset_objects): the slots of object_positions / object_boxes.
+    objects: tuple[str, ...] = ()
 
     def as_dict(self) -> dict[str, Any]:
         return {"images": self.images, "image_size": self.image_size,
-                "close_cm": self.thresholds.close_cm, "axis_cm": self.thresholds.axis_cm}
+                "close_cm": self.thresholds.close_cm, "axis_cm": self.thresholds.axis_cm, "objects": list(self.objects)}
 
 
 def task_group(rel_parts: tuple[str, ...], prompt: str) -> str:
@@ -145,7 +148,7 @@ def annotate_episode(ref: EpisodeRef, options: ClevrSkillsOptions) -> AnnotatedE
     if options.images == "jpeg":
         columns["observation.images.base"] = _base_frames(folder, t, options.image_size)
     columns.update(object_columns(folder, ep.info, t, video_size(folder / native.BASE_VIDEO),
-                                  options.image_size if options.images == "jpeg" else None))
+                                  options.image_size if options.images == "jpeg" else None, options.objects))
     episode = {
         "source_key": ref.key,
         "task_group": ref.group,
@@ -178,21 +181,15 @@ def _base_frames(folder: Path, num_steps: int, size: int) -> list[bytes]:
 
 def source_spec(options: ClevrSkillsOptions) -> "SourceSpec":
     """How the pipeline runs this source with these options."""
-    import pyarrow as pa
-
     from annotate.pipeline import SourceSpec
-    from annotate.schema import BOXES_TYPE, POINTS_TYPE
 
-    # Optional helpers for inspecting labels (viewer, report): the objects' world positions and,
-    # with images, their projected mesh boxes in the stored frame (empty where a demo lacks them).
-    extra = [pa.field("object_positions", POINTS_TYPE)]
-    if options.images == "jpeg":
-        extra.append(pa.field("visible_objects", BOXES_TYPE))
+    with_images = options.images == "jpeg"
     return SourceSpec(
         name=NAME, fps=FPS, robot_type=ROBOT_TYPE,
-        dims={"state_dim": len(STATE_NAMES), "action_dim": len(ACTION_NAMES)},
-        feature_names={"observation.state": STATE_NAMES, "action": ACTION_NAMES, "motion": ["dx", "dy", "dz"]},
+        dims={"state_dim": len(STATE_NAMES), "action_dim": len(ACTION_NAMES), "num_objects": len(options.objects)},
+        feature_names={"observation.state": STATE_NAMES, "action": ACTION_NAMES, "motion": ["dx", "dy", "dz"],
+                       **object_feature_names(options.objects, with_boxes=with_images)},
         episode_fields=EPISODE_FIELDS, annotate=annotate_episode, options=options,
-        options_dict=options.as_dict(), with_images=options.images == "jpeg",
-        image_size=options.image_size if options.images == "jpeg" else None, extra_fields=tuple(extra),
+        options_dict=options.as_dict(), with_images=with_images,
+        image_size=options.image_size if with_images else None,
     )

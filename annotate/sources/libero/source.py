@@ -28,6 +28,8 @@ import numpy as np
 from annotate import safe_io
 from annotate.episode import AnnotatedEpisode, EpisodeError, EpisodeRef, Segment
 from annotate.motion import MotionThresholds
+from annotate.objects import bounded_object_list, object_columns
+from annotate.objects import feature_names as object_feature_names
 from annotate.sources.libero import alignment, cot, hdf5, tasks
 from annotate.sources.libero.grounded import GroundedPlanner
 from annotate.sources.libero.orientation import Orientation, orient_boxes, orient_images, orient_points
@@ -94,7 +96,7 @@ def dataset_objects(selected: list[EpisodeRef], suite: str | None) -> tuple[str,
         except (EpisodeError, ValueError, OSError, KeyError):
             continue  # its episodes are rejected with the reason when they are annotated
         names.update(dict.fromkeys(resolved.task.scene_objects))
-    return tuple(names)
+    return bounded_object_list(names, "the selected LIBERO tasks")
 
 
 # --------------------------------------------------------------------------- listing
@@ -325,26 +327,14 @@ def _columns(ref: EpisodeRef, options: LiberoOptions, resolved: tasks.ResolvedTa
     boxes = orient_boxes(labels.boxes, size, o)
     pixels = orient_points(np.clip(np.floor(labels.gripper_px), 0, size - 1).astype(np.int32), size, o)
     plan_str = cot.plan_text(plan.subtasks)
-    visible_json = np.empty(t, dtype=object)
     thoughts = np.empty(t, dtype=object)
     for i in range(t):
         vis = labels.visible[i]
-        visible_json[i] = json.dumps([{"name": names[k], "bbox": boxes[i, k].tolist()} for k in range(len(names)) if vis[k]],
-                                     separators=(", ", ": "))
         thoughts[i] = cot.compose(plan_str, cot.visible_objects_text(names, boxes[i], vis), str(reasoning[seg_of_step[i]]),
                                   str(texts[seg_of_step[i]]), str(prims.text[i]), pixels[i].tolist())
     state = _state(demo, labels)
     objects = options.objects or tuple(names)  # a caller outside a run: this scene's own objects
-    slot = _object_slots(names, objects, ref.path)
-    k_all = len(objects)
-    visible = np.zeros((t, k_all), dtype=bool)
-    visible[:, slot] = labels.visible
-    object_boxes = np.zeros((t, k_all, 4), dtype=np.int64)
-    object_boxes[:, slot] = np.where(labels.visible[:, :, None], boxes, 0)
-    in_scene = np.zeros((t, k_all), dtype=bool)
-    in_scene[:, slot] = True
-    positions = np.zeros((t, k_all, 3), dtype=np.float32)
-    positions[:, slot] = labels.object_pos
+    object_cols = object_columns(names, objects, ref.path, t, labels.object_pos, boxes, labels.visible)
     columns: dict[str, Any] = {
         "observation.state": state.astype(np.float32),
         "action": demo.actions.astype(np.float32),
@@ -359,31 +349,21 @@ def _columns(ref: EpisodeRef, options: LiberoOptions, resolved: tasks.ResolvedTa
         "move": prims.direction.astype(object),
         "motion": prims.displacement.astype(np.float32),
         "plan": np.full(t, plan_str, dtype=object),
-        "visible_objects_json": visible_json,
-        "object_boxes": object_boxes,
-        "object_visible": visible,
+        "visible_objects_json": object_cols["visible_objects_json"],
+        "object_boxes": object_cols["object_boxes"],
+        "object_visible": object_cols["object_visible"],
         "subtask_reasoning": reasoning[seg_of_step],
         "gripper_pixel": pixels.astype(np.int64),
         "nearest_object": np.array(names, dtype=object)[labels.nearest],
         "motion_primitive": prims.text,
-        "object_in_scene": in_scene,
-        "object_positions": positions,
+        "object_in_scene": object_cols["object_in_scene"],
+        "object_positions": object_cols["object_positions"],
     }
     if options.images == "jpeg":
         assert demo.agentview is not None and demo.wrist is not None
         columns["observation.images.base"] = [jpeg_bytes(np.ascontiguousarray(f)) for f in orient_images(demo.agentview, o)]
         columns["observation.images.wrist"] = [jpeg_bytes(np.ascontiguousarray(f)) for f in orient_images(demo.wrist, o)]
     return columns
-
-
-def _object_slots(names: list[str], objects: tuple[str, ...], path: Path) -> np.ndarray:
-    """Where each of the scene's objects sits in the dataset's object list."""
-    index = {n: k for k, n in enumerate(objects)}
-    missing = [n for n in names if n not in index]
-    if missing:
-        raise EpisodeError(path, f"scene objects {missing} are not in the dataset's object list {list(objects)} "
-                                 "(the task's BDDL and its built scene disagree)")
-    return np.array([index[n] for n in names], dtype=np.int64)
 
 
 def _state(demo: hdf5.Demo, labels: Any) -> np.ndarray:
@@ -402,9 +382,7 @@ def source_spec(options: LiberoOptions) -> "SourceSpec":
         name=NAME, fps=FPS, robot_type=ROBOT_TYPE,
         dims={"state_dim": len(STATE_NAMES), "action_dim": len(ACTION_NAMES), "num_objects": len(options.objects)},
         feature_names={"observation.state": STATE_NAMES, "action": ACTION_NAMES, "motion": ["dx", "dy", "dz"],
-                       "gripper_pixel": ["u", "v"], "object_boxes": list(options.objects),
-                       "object_visible": list(options.objects), "object_in_scene": list(options.objects),
-                       "object_positions": list(options.objects)},
+                       "gripper_pixel": ["u", "v"], **object_feature_names(options.objects, with_boxes=True)},
         episode_fields=EPISODE_FIELDS, counted_fields=COUNTED_FIELDS, annotate=annotate_episode, options=options, options_dict=options.as_dict(),
         with_images=with_images, image_size=options.image_size if with_images else None,
     )
