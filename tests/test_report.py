@@ -58,7 +58,7 @@ def test_clevrskills_report_scores_against_the_trace(clevr: Path, tmp_path: Path
     for i in range(6):
         assert f'id="episode-{i}"' in page
     labels = load_labels(clevr)
-    assert labels.box_column == "visible_objects" and labels.point_column == "object_positions"
+    assert labels.box_column == "object_boxes" and labels.point_column == "object_positions"  # the fixed-array form
     assert "box coverage" in page or "Thoughts, plans, boxes" in page
     ep = labels.episode(0)
     assert ep.boxes is not None and any(ep.boxes) and ep.points is not None and len(ep.points[0]) >= 2

@@ -15,7 +15,6 @@ from typing import Any
 import numpy as np
 
 from annotate import __version__
-from annotate.report.columns import frame_boxes, frame_points
 from annotate.report.figures import camera_strip, dataset_figures, episode_figure, truth_figure
 from annotate.report.flags import Flag, episode_flags
 from annotate.report.labels import Episode, LabelTable, load_labels
@@ -128,10 +127,10 @@ def _boxes(eps: dict[int, Episode]) -> tuple[dict[str, float], dict[str, list[fl
     for ep in eps.values():
         if ep.boxes is None:
             continue
-        per_frame = [frame_boxes(row) for row in ep.boxes]
+        per_frame = ep.boxes
         names = {b.name for row in per_frame for b in row}
         if ep.points is not None and ep.length:
-            names |= {p.name for p in frame_points(ep.points[0])}
+            names |= {p.name for p in ep.points[0]}
         for name in names:
             frames[name] += ep.length
         for t, row in enumerate(per_frame):

@@ -20,7 +20,6 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from PIL import Image, ImageDraw  # noqa: E402
 
-from annotate.report.columns import frame_boxes  # noqa: E402
 from annotate.report.labels import MOTION_WORDS, Episode  # noqa: E402
 from annotate.report.truth import METRICS, Scores  # noqa: E402
 
@@ -199,7 +198,7 @@ def camera_strip(frames: list[bytes], rows: list[int], ep: Episode, height: int 
         image = image.resize((max(1, round(image.width * scale)), height), Image.Resampling.BILINEAR)
         draw = ImageDraw.Draw(image)
         legend = []
-        for k, box in enumerate(frame_boxes(ep.boxes[row]) if ep.boxes is not None else []):
+        for k, box in enumerate(ep.boxes[row] if ep.boxes is not None else []):
             if box.degenerate:
                 continue
             colour = PALETTE[k % 10]

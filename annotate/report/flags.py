@@ -12,7 +12,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from annotate.report.columns import frame_boxes
 from annotate.report.labels import Episode
 
 # The subtask grammar of a pick-and-place demonstration: after each kind, the kinds that may follow.
@@ -89,7 +88,7 @@ def episode_flags(ep: Episode, image_size: tuple[int, int] | None) -> list[Flag]
                                   start))
 
     if ep.boxes is not None:
-        zero = [(t, b.name) for t, row in enumerate(ep.boxes) for b in frame_boxes(row) if b.degenerate]
+        zero = [(t, b.name) for t, row in enumerate(ep.boxes) for b in row if b.degenerate]
         if zero:
             t, name = zero[0]
             flags.append(Flag(i, "zero-area-box", f"{len(zero)} box(es), first {name!r} at frame {t}", t))

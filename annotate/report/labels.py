@@ -18,7 +18,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from annotate.dataset import data_files
-from annotate.report.columns import box_column, point_column
+from annotate.report.columns import Box, ObjectLayout, Point, object_layout, read_boxes, read_points
 from annotate.viz.columns import ViewColumns, is_image_type, view_columns
 from annotate.viz.dataset import ViewDataset, open_dataset
 
@@ -43,9 +43,9 @@ class Episode:
     closed: np.ndarray | None  # gripper closedness in [0, 1] (1 = closed / grasping)
     gripper: dict[str, np.ndarray]  # the raw gripper signals, by name
     keyframe: list[str]  # "" where no keyframe
-    boxes: list[Any] | None  # raw per-frame boxes values (see columns.frame_boxes)
+    boxes: list[list[Box]] | None  # per frame, read through annotate.report.columns
     pixel: np.ndarray | None  # (n, 2) gripper pixel
-    points: list[Any] | None  # raw per-frame object positions
+    points: list[list[Point]] | None  # per frame, the named object positions
     plan: str | None
 
     @property
@@ -71,8 +71,7 @@ class LabelTable:
     table: pa.Table
     manifest: dict[str, Any]
     image_size: tuple[int, int] | None  # (width, height) of the boxes' image
-    box_column: str | None
-    point_column: str | None
+    objects: ObjectLayout
     _rows: dict[int, np.ndarray] = field(default_factory=dict)
 
     @property
@@ -82,6 +81,14 @@ class LabelTable:
     @property
     def indices(self) -> list[int]:
         return sorted(self._rows)
+
+    @property
+    def box_column(self) -> str | None:
+        return self.objects.box_column
+
+    @property
+    def point_column(self) -> str | None:
+        return self.objects.point_column
 
     def has(self, name: str) -> bool:
         return name in self.table.column_names
@@ -111,9 +118,9 @@ class LabelTable:
                            else np.zeros(n, dtype=np.int64)),
             kind=strings("subtask_kind"), moving=moving, move=strings("move"), thought=strings("thought"),
             closed=_closedness(gripper), gripper=gripper, keyframe=strings("keyframe"),
-            boxes=t.column(self.box_column).to_pylist() if self.box_column else None,
+            boxes=read_boxes(t, self.objects),
             pixel=_matrix(t.column(self.columns.gripper_pixel)) if self.columns.gripper_pixel else None,
-            points=t.column(self.point_column).to_pylist() if self.point_column else None,
+            points=read_points(t, self.objects),
             plan=plan,
         )
 
@@ -145,8 +152,7 @@ def load_labels(root: str | Path) -> LabelTable:
         for chunk in np.split(order, bounds):
             rows[int(episode_index[chunk[0]])] = chunk
     return LabelTable(dataset=dataset, columns=columns, table=table, manifest=manifest,
-                      image_size=_image_size(dataset, columns), box_column=box_column(dataset.schema),
-                      point_column=point_column(dataset.schema), _rows=rows)
+                      image_size=_image_size(dataset, columns), objects=columns.objects, _rows=rows)
 
 
 def _image_size(dataset: ViewDataset, columns: ViewColumns) -> tuple[int, int] | None:

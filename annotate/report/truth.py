@@ -25,7 +25,6 @@ from typing import Any
 
 import numpy as np
 
-from annotate.report.columns import frame_boxes
 from annotate.report.labels import Episode, LabelTable
 
 MAX_TRUTH_BYTES = 64 << 20
@@ -169,7 +168,7 @@ def _libero(labels: LabelTable, episodes: dict[int, Episode], base: Path) -> Sco
             if ep.boxes is not None:
                 per_obj: dict[str, list[float]] = defaultdict(list)
                 for row in range(min(ep.length, len(want))):
-                    got = {b.name: np.array([b.x1, b.y1, b.x2, b.y2]) for b in frame_boxes(ep.boxes[row])}
+                    got = {b.name: np.array([b.x1, b.y1, b.x2, b.y2]) for b in ep.boxes[row]}
                     for k, name in enumerate(names):
                         if visible[row, k]:
                             per_obj[name].append(float(iou(got[name], want[row, k])) if name in got else 0.0)

@@ -1,17 +1,18 @@
 """What a dataset can show, decided from its Arrow schema and meta/info.json, never its source.
 
 Sources differ in which optional columns they write (ClevrSkills: no boxes, a suction gripper;
-LIBERO: `visible_objects` boxes, a `gripper_pixel`, `plan`; teleop: a gripper opening), so the
+LIBERO: a `gripper_pixel`, `plan`; teleop: a gripper opening), so the
 viewer looks at column types and state entry names instead of asking which source wrote the
 data. A new source with the same conventions shows up without a change here.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import pyarrow as pa
 
+from annotate.report.columns import BOX_COLUMNS, POINT_COLUMNS, ObjectLayout, object_layout
 from annotate.viz.dataset import ViewDataset
 
 BASE_IMAGE = "observation.images.base"
@@ -26,7 +27,7 @@ class ViewColumns:
     """The columns of one dataset that each part of the view is drawn from."""
 
     images: tuple[str, ...]  # struct{bytes, path} columns; the first is the one boxes refer to
-    boxes: tuple[str, ...]  # boxes columns (list<struct{name, bbox[4]}> or its JSON string), pixels of images[0]
+    boxes: tuple[str, ...]  # the boxes column (any form of annotate.report.columns), pixels of images[0]
     gripper_pixel: str | None  # [u, v] pixels of images[0]
     ee_xyz: tuple[int, int, int] | None  # indices of x, y, z in observation.state
     gripper_scalars: tuple[tuple[str, int], ...]  # (state entry name, index) of gripper / suction state
@@ -34,7 +35,8 @@ class ViewColumns:
     texts: tuple[str, ...]  # string columns listed per frame in the labels document
     has_motion: bool  # a float[3] `motion` column: the displacement to the subtask's end
     has_timestamp: bool
-    points: str | None = None  # named world positions of objects (object_positions), in either storage form
+    points: str | None = None  # named world positions of objects (object_positions), in any storage form
+    objects: ObjectLayout = field(default_factory=ObjectLayout)  # how to read boxes and points
 
     @property
     def camera(self) -> str | None:
@@ -44,13 +46,8 @@ class ViewColumns:
 def view_columns(dataset: ViewDataset) -> ViewColumns:
     schema = dataset.schema
     images = sorted((f.name for f in schema if is_image_type(f.type)), key=lambda n: (n != BASE_IMAGE, n))
-    from annotate.report.columns import box_column, point_column
-
-    listed = [f.name for f in schema if is_boxes_type(f.type)]
-    adapted = box_column(schema)
-    if adapted is not None and adapted not in listed:
-        listed.append(adapted)
-    boxes = tuple(listed) if images else ()
+    objects = object_layout(schema, dataset.info)
+    boxes = (objects.box_column,) if images and objects.box_column else ()
     pixel = schema.field(GRIPPER_PIXEL) if GRIPPER_PIXEL in schema.names else None
     gripper_pixel = GRIPPER_PIXEL if images and pixel is not None and _is_vector(pixel.type, 2) else None
 
@@ -67,7 +64,7 @@ def view_columns(dataset: ViewDataset) -> ViewColumns:
     gripper = tuple((n, i) for i, n in enumerate(names) if _about_gripper(n))
     gripper_columns = tuple(f.name for f in schema if _about_gripper(f.name) and _is_scalar(f.type))
 
-    stored = set(listed) | {point_column(schema)}  # JSON-string boxes / positions are drawn, not listed
+    stored = objects.columns | set(BOX_COLUMNS) | set(POINT_COLUMNS)  # boxes / positions are drawn, not listed
     texts = tuple(f.name for f in schema if pa.types.is_string(f.type) and f.name not in _OWN_PANEL_TEXT
                   and f.name not in stored)
     motion = schema.field("motion") if "motion" in schema.names else None
@@ -75,25 +72,13 @@ def view_columns(dataset: ViewDataset) -> ViewColumns:
         images=tuple(images), boxes=boxes, gripper_pixel=gripper_pixel, ee_xyz=ee_xyz,
         gripper_scalars=gripper, gripper_columns=gripper_columns, texts=texts,
         has_motion=motion is not None and _is_vector(motion.type, 3),
-        has_timestamp="timestamp" in schema.names, points=point_column(schema),
+        has_timestamp="timestamp" in schema.names, points=objects.point_column, objects=objects,
     )
 
 
 def is_image_type(t: pa.DataType) -> bool:
     """The Hugging Face / LeRobot image convention: struct{bytes: binary, path: string}."""
     return pa.types.is_struct(t) and {f.name for f in t} >= {"bytes", "path"} and pa.types.is_binary(t.field("bytes").type)
-
-
-BOXES_JSON = "visible_objects_json"  # LIBERO's boxes as a JSON string per row (schemas/frame.json)
-
-
-def is_boxes_type(t: pa.DataType) -> bool:
-    """Labelled pixel boxes: list<struct{name: string, bbox: int[4]}> (schemas/frame.json 'boxes')."""
-    if not (pa.types.is_list(t) or pa.types.is_large_list(t)) or not pa.types.is_struct(t.value_type):
-        return False
-    item = t.value_type
-    names = {f.name for f in item}
-    return {"name", "bbox"} <= names and _is_vector(item.field("bbox").type, 4)
 
 
 def _about_gripper(name: str) -> bool:

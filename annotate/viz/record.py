@@ -9,7 +9,7 @@ which is what the tests count. Entity paths, all under `episode/<index>/`:
                             the objects the current subtask is about, so labels do not pile up at
                             128 px; points and lines (degenerate boxes) are not drawn
     world/axes              forward (+x), left (+y), up (+z) at the robot base: the frame the motion words are in
-    world/objects           named object positions (LIBERO's object_positions), per frame
+    world/objects           named object positions (object_positions, in any stored form), per frame
     camera/gripper          the gripper pixel (when the dataset has it)
     camera_<name>           any further camera
     world/path              the end-effector path, one strip per subtask (static)
@@ -33,7 +33,7 @@ import numpy as np
 import pyarrow as pa
 import rerun as rr
 
-from annotate.report.columns import frame_boxes, frame_points
+from annotate.report.columns import Box, read_boxes, read_points
 from annotate.viz.columns import ViewColumns
 from annotate.viz.dataset import EpisodeMeta
 
@@ -120,7 +120,7 @@ def log_episode(rec: rr.RecordingStream, table: pa.Table, meta: EpisodeMeta, col
                                                  show_labels=True), static=True)
         logged.append(f"{root}/world/axes")
         if columns.points is not None:
-            frames_points = [frame_points(v) for v in table.column(columns.points).to_pylist()]
+            frames_points = read_points(table, columns.objects) or [[] for _ in range(n)]
             send("world/objects", rr.Points3D.columns(
                 positions=np.array([p.xyz for ps in frames_points for p in ps], dtype=np.float32).reshape(-1, 3),
                 labels=[p.name for ps in frames_points for p in ps],
@@ -160,9 +160,9 @@ def log_episode(rec: rr.RecordingStream, table: pa.Table, meta: EpisodeMeta, col
     if columns.camera is not None:
         subtasks = table.column("subtask").to_pylist()
         nearest = table.column("nearest_object").to_pylist() if "nearest_object" in table.column_names else [None] * n
-        for name in columns.boxes:
-            send(f"camera/{rr.escape_entity_path_part(name)}",
-                 _boxes_columns(table.column(name).to_pylist(), subtasks, nearest))
+        rows_boxes = read_boxes(table, columns.objects)
+        for name in columns.boxes if rows_boxes is not None else ():
+            send(f"camera/{rr.escape_entity_path_part(name)}", _boxes_columns(rows_boxes, subtasks, nearest))
         if columns.gripper_pixel is not None:
             pixel, valid = _vectors(table, columns.gripper_pixel)
             rows = np.flatnonzero(valid)
@@ -235,12 +235,12 @@ def of_interest(object_name: str, subtask: str | None, nearest: str | None) -> b
     return bool(words) and words in (subtask or "").lower()
 
 
-def _boxes_columns(rows: list[Any], subtasks: list[str | None], nearest: list[str | None]) -> Any:
+def _boxes_columns(rows: list[list[Box]], subtasks: list[str | None], nearest: list[str | None]) -> Any:
     """Inclusive pixel boxes drawn over the pixels they cover ([x1, x2 + 1)); degenerate ones
     (a point or a line, what a renderer draws with zero area) are left out."""
     centers, halves, labels, colors, counts = [], [], [], [], []
-    for t, value in enumerate(rows):
-        boxes = [b for b in frame_boxes(value) if not b.degenerate]
+    for t, frame in enumerate(rows):
+        boxes = [b for b in frame if not b.degenerate]
         counts.append(len(boxes))
         for box in boxes:
             centers.append(((box.x1 + box.x2 + 1) / 2, (box.y1 + box.y2 + 1) / 2))
