@@ -187,3 +187,58 @@ def test_bundled_samples_are_the_default_input(tmp_path, runner, monkeypatch):
     out = tmp_path / "annotations" / "clevrskills"
     assert validate_dataset(out) == []
     assert json.loads((out / "meta/info.json").read_text())["total_episodes"] >= 6
+
+
+def test_object_columns_are_libero_s_lerobot_form(tmp_path, runner):
+    """The bundled demos (with actors.npy and mesh boxes): one slot per object of the union over
+    the selected demos, in first-seen order, named in info.json; masks say which slots hold
+    values and the JSON string lists exactly the visible slots; --images none keeps positions."""
+    from annotate.resources import resource_dir
+    from annotate.sources.clevrskills import source
+    from annotate.sources.clevrskills.objects import dataset_objects, slot_names
+
+    root = resource_dir("data_samples") / "clevrskills"
+    out = tmp_path / "out"
+    res = invoke(runner, "clevrskills", "--input", root, "--out", out, "--workers", "2", "--image-size", "64", "--quiet")
+    assert res.exit_code == 0, res.output
+    assert validate_dataset(out) == []
+    info = json.loads((out / "meta/info.json").read_text())
+    refs, _ = source.list_episodes(root)
+    want: dict[str, None] = {}
+    for ref in refs:
+        want.update(dict.fromkeys(slot_names(ref.path, json.loads((ref.path / "info.json").read_text()))[1]))
+    objects = list(want)
+    assert objects == list(dataset_objects(refs)) and len(objects) >= 4
+    feats = info["features"]
+    assert feats["object_boxes"] == {"dtype": "int64", "shape": [len(objects), 4], "names": objects}
+    assert feats["object_visible"] == {"dtype": "bool", "shape": [len(objects)], "names": objects}
+    assert feats["object_in_scene"] == {"dtype": "bool", "shape": [len(objects)], "names": objects}
+    assert feats["object_positions"] == {"dtype": "float32", "shape": [len(objects), 3], "names": objects}
+    assert feats["visible_objects_json"]["dtype"] == "string"
+    df = _frames(out)
+    boxes, visible = np.stack(df["object_boxes"].map(np.stack)), np.stack(df["object_visible"])
+    in_scene, positions = np.stack(df["object_in_scene"]), np.stack(df["object_positions"].map(np.stack))
+    assert visible.any() and in_scene.any() and not in_scene.all()  # per-episode objects are a subset
+    assert (boxes[~visible] == 0).all() and (positions[~in_scene] == 0).all() and (positions[in_scene] != 0).any()
+    assert not (visible & ~in_scene).any()
+    assert (boxes[visible][:, 2:] >= boxes[visible][:, :2]).all() and (boxes[visible] < 64).all()
+    for t in range(0, len(df), 17):
+        listed = json.loads(df["visible_objects_json"][t])
+        assert listed == [{"name": objects[k], "bbox": boxes[t, k].tolist()} for k in np.flatnonzero(visible[t])]
+    for e, ref in enumerate(sorted(refs, key=lambda r: r.key)):  # positions are actors.npy's, slot by slot
+        ids, names = slot_names(ref.path, json.loads((ref.path / "info.json").read_text()))
+        actors = np.load(ref.path / "extra/actors.npy")
+        rows = df[df.episode_index == e]
+        got = np.stack(rows["object_positions"].map(np.stack))
+        if len(rows) and actors.shape[1] == 13 * len(ids):
+            for k, n in enumerate(names):
+                np.testing.assert_array_equal(got[:, objects.index(n)], actors[:len(rows), 13 * k:13 * k + 3].astype(np.float32))
+
+    plain = tmp_path / "plain"
+    res = invoke(runner, "clevrskills", "--input", root, "--out", plain, "--workers", "1", "--images", "none", "--quiet")
+    assert res.exit_code == 0, res.output
+    assert validate_dataset(plain) == []
+    names = pq.read_schema(data_files(plain)[0]).names
+    assert {"object_in_scene", "object_positions"} <= set(names)
+    assert not {"visible_objects_json", "object_boxes", "object_visible"} & set(names)
+    np.testing.assert_array_equal(np.stack(_frames(plain)["object_positions"].map(np.stack)), positions)
