@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 from urllib.parse import urlparse
 
+import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
@@ -211,3 +212,46 @@ def test_libero_report_scores_against_phases(tmp_path: Path) -> None:
     for metric in ("subtask start error", "box IoU", "gripper pixel error"):
         assert metric in page
     assert all(f.check in ("zero-area-box", "pixel-outside") for f in result.flags), result.flags
+
+
+def test_object_layout_reads_every_stored_form() -> None:
+    """Fixed arrays with masks and info.json names (schema 2.1), the JSON string, and schema
+    1.0's struct lists give the same boxes and points; masked-off, non-finite or unnamed slots
+    give nothing."""
+    import json as _json
+
+    from annotate.report.columns import Box, Point, object_layout, read_boxes, read_points
+
+    names = ["bowl_1", "plate_1", "cup_1"]
+    arrays = pa.table({
+        "object_boxes": pa.array([[[1, 2, 5, 6], [0, 0, 0, 0], [3, 3, 9, 9]], [[0, 0, 0, 0]] * 3],
+                                 pa.list_(pa.list_(pa.int64(), 4), 3)),
+        "object_visible": pa.array([[True, False, True], [False] * 3], pa.list_(pa.bool_(), 3)),
+        "object_positions": pa.array([[[0.5, 0.1, 0.0], [0, 0, 0], [float("nan"), 0, 0]]] * 2,
+                                     pa.list_(pa.list_(pa.float32(), 3), 3)),
+        "object_in_scene": pa.array([[True, False, True]] * 2, pa.list_(pa.bool_(), 3)),
+        "visible_objects_json": ['[{"name": "wrong", "bbox": [0, 0, 1, 1]}]'] * 2,
+    })
+    info = {"features": {"object_boxes": {"names": names}, "object_positions": {"names": names}}}
+    layout = object_layout(arrays.schema, info)
+    assert (layout.box_column, layout.box_form, layout.point_form) == ("object_boxes", "arrays", "arrays")
+    assert read_boxes(arrays, layout) == [[Box("bowl_1", 1, 2, 5, 6), Box("cup_1", 3, 3, 9, 9)], []]
+    points = read_points(arrays, layout)
+    assert points is not None and [p.name for p in points[0]] == ["bowl_1"]  # the NaN slot is dropped
+    np.testing.assert_allclose(points[0][0].xyz, [0.5, 0.1, 0.0], atol=1e-6)
+
+    # names missing from info.json: the arrays cannot be named, the JSON string is read instead
+    fallback = object_layout(arrays.schema, {"features": {}})
+    assert (fallback.box_column, fallback.point_column) == ("visible_objects_json", None)
+    assert read_boxes(arrays, fallback) == [[Box("wrong", 0, 0, 1, 1)]] * 2
+
+    struct_boxes = pa.list_(pa.struct([("name", pa.string()), ("bbox", pa.list_(pa.int64(), 4))]))
+    struct_points = pa.list_(pa.struct([("name", pa.string()), ("xyz", pa.list_(pa.float32(), 3))]))
+    old = pa.table({"visible_objects": pa.array([[{"name": "bowl_1", "bbox": [1, 2, 5, 6]}]], struct_boxes),
+                    "object_positions": pa.array([[{"name": "bowl_1", "xyz": [0.5, 0.25, 0.0]}]], struct_points)})
+    old_layout = object_layout(old.schema, {})
+    assert (old_layout.box_form, old_layout.point_form) == ("list", "list")
+    assert read_boxes(old, old_layout) == [[Box("bowl_1", 1, 2, 5, 6)]]
+    assert read_points(old, old_layout) == [[Point("bowl_1", (0.5, 0.25, 0.0))]]
+    as_json = pa.table({"object_positions": [_json.dumps([{"name": "plate_1", "xyz": [1, 2, 3]}])]})
+    assert read_points(as_json, object_layout(as_json.schema, {})) == [[Point("plate_1", (1.0, 2.0, 3.0))]]
