@@ -17,10 +17,10 @@ import typer
 
 from annotate import __version__
 from annotate.commands.clevrskills_generate import EPILOG as GENERATE_EPILOG, generate
-from annotate.commands.clevrskills import clevrskills_app
-from annotate.commands.teleop import teleop_app
+from annotate.sources.clevrskills.command import clevrskills_app
+from annotate.sources.teleop.command import teleop_app
 from annotate.commands.hyt import hyt_app
-from annotate.commands.libero import libero_app
+from annotate.sources.libero.command import libero_app
 from annotate.commands.report import REPORT_EPILOG, report
 from annotate.commands.validate import validate
 from annotate.commands.view import VIEW_EPILOG, view

@@ -28,10 +28,10 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from annotate import __version__
-from annotate.dataset import BUILDING, STAGING, DatasetSpec, Staging, assemble, episode_table, read_manifest
+from annotate.shards.dataset import BUILDING, STAGING, DatasetSpec, Staging, assemble, episode_table, read_manifest
 from annotate.episode import AnnotatedEpisode, EpisodeError, EpisodeRef
-from annotate.schema import frame_schema
-from annotate.stats import episode_stats
+from annotate.shards.schema import frame_schema
+from annotate.shards.stats import episode_stats
 from annotate.subset import composition
 from annotate.workers import DEFAULT_MAX_WORKER_MB, map_episodes, out_of_memory_reason
 

@@ -6,7 +6,7 @@ Prints four tables:
      bare floor of reading the same episodes, decoding their video and encoding the JPEGs;
   3. peak memory (RSS) of labels-only runs over 300 and 3000 episodes;
   4. the same peak memory with --images jpeg over a smaller pair of sizes.
-Inputs are kinematic ClevrSkills-layout episodes (annotate.sources.clevrskills.kinematic), made
+Inputs are kinematic ClevrSkills-layout episodes (annotate.synth.clevrskills_kinematic), made
 once into a cache folder. Run: .venv/bin/python benchmarks/bench_clevrskills.py [--quick]
 """
 
@@ -27,9 +27,10 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from annotate.sources.clevrskills.oracle import oracle_segments  # noqa: E402
-from annotate.motion import MotionThresholds, direction_codes, displacement_to_segment_end  # noqa: E402
-from annotate.sources.clevrskills import kinematic, native  # noqa: E402
-from annotate.thoughts import step_labels  # noqa: E402
+from annotate.labels.motion import MotionThresholds, direction_codes, displacement_to_segment_end  # noqa: E402
+from annotate.synth import clevrskills_kinematic as kinematic  # noqa: E402
+from annotate.formats import clevrskills as native
+from annotate.thoughts.templates import step_labels  # noqa: E402
 from annotate.video import decode_frames, jpeg_bytes  # noqa: E402
 
 

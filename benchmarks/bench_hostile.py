@@ -19,7 +19,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests" / "hostile"))
 
-from annotate.sources.clevrskills import kinematic  # noqa: E402
+from annotate.synth import clevrskills_kinematic as kinematic  # noqa: E402
 from helpers_bombs import CLEVR_BOMBS, run_cli_measured  # noqa: E402
 
 

@@ -34,7 +34,7 @@ def make_dataset(work: Path, episodes: int) -> Path:
 
     args = ["clevrskills", "--out", str(work / "ds"), "--quiet", "--workers", "1"]
     if episodes:
-        from annotate.sources.clevrskills.kinematic import write_dataset
+        from annotate.synth.clevrskills_kinematic import write_dataset
 
         groups = ("place-next-to", "place-on-top", "stack-tower")
         per = {g: {3: episodes // 3 + (1 if i < episodes % 3 else 0)} for i, g in enumerate(groups)}

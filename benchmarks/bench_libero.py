@@ -32,7 +32,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from annotate.report.truth import iou  # noqa: E402  (the report scores with the same function)
 from annotate.resources import resource_dir  # noqa: E402
-from annotate.sources.libero import hdf5, source, tasks  # noqa: E402
+from annotate.formats import libero_hdf5 as hdf5  # noqa: E402
+from annotate.sources.libero import source, tasks
 from annotate.sources.libero.orientation import Orientation, orient_boxes  # noqa: E402
 
 

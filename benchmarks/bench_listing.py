@@ -24,7 +24,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from annotate import safe_io  # noqa: E402
-from annotate.sources.clevrskills import kinematic, native, source  # noqa: E402
+from annotate.synth import clevrskills_kinematic as kinematic  # noqa: E402
+from annotate.formats import clevrskills as native
+from annotate.sources.clevrskills import source
 from annotate.sources.teleop import plain  # noqa: E402
 
 

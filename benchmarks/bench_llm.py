@@ -25,12 +25,12 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(ROOT), str(ROOT / "tests")]
 
-from annotate.llm.cache import ResponseCache  # noqa: E402
-from annotate.llm.http_client import OpenAIHTTPClient  # noqa: E402
-from annotate.llm.planner import LLMPlanner  # noqa: E402
-from annotate.llm.prompts import plan_prompt  # noqa: E402
-from annotate.llm.types import ChatRequest, Message  # noqa: E402
-from annotate.sources.libero.planner import PlanningInput  # noqa: E402
+from annotate.plan.llm.cache import ResponseCache  # noqa: E402
+from annotate.plan.llm.http_client import OpenAIHTTPClient  # noqa: E402
+from annotate.plan.llm.planner import LLMPlanner  # noqa: E402
+from annotate.plan.llm.prompts import plan_prompt  # noqa: E402
+from annotate.plan.llm.types import ChatRequest, Message  # noqa: E402
+from annotate.plan.contract import PlanningInput  # noqa: E402
 from llm_episodes import bowl_on_plate, events_fallback, open_drawer, soup_and_sauce  # noqa: E402
 from llm_stub import EchoModel, StubServer  # noqa: E402
 

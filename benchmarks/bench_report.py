@@ -3,7 +3,7 @@
     PYTHONPATH=. python benchmarks/bench_report.py                 # bundled ClevrSkills + teleop, 300 kinematic
     PYTHONPATH=. python benchmarks/bench_report.py --episodes 300 --draw 0   # draw all 300 too
 
-The 300 episodes are kinematic ClevrSkills demos (annotate/sources/clevrskills/kinematic.py,
+The 300 episodes are kinematic ClevrSkills demos (annotate/synth/clevrskills_kinematic.py,
 paper composition, labels only) annotated with `--images none`; --draw caps the per-episode
 sections as `annotate report --episodes` does (default 100; 0 = all).
 """
@@ -22,7 +22,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from typer.testing import CliRunner  # noqa: E402
 
 from annotate.report.build import write_report  # noqa: E402
-from annotate.sources.clevrskills import kinematic  # noqa: E402
+from annotate.synth import clevrskills_kinematic as kinematic  # noqa: E402
 from cli import app  # noqa: E402
 
 

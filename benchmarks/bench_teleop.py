@@ -22,7 +22,8 @@ from rich.console import Console
 from rich.table import Table
 
 from annotate.pipeline import run
-from annotate.sources.teleop import source, synthetic
+from annotate.sources.teleop import source
+from annotate.synth import teleop as synthetic
 
 
 def _layouts(root: Path, n: int) -> dict[str, Path]:

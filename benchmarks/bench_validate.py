@@ -20,12 +20,12 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from annotate.dataset import data_files, dataset_files  # noqa: E402
-from annotate.dataset_open import open_for_reading  # noqa: E402
+from annotate.shards.dataset import data_files, dataset_files  # noqa: E402
+from annotate.shards.dataset_open import open_for_reading  # noqa: E402
 from annotate.hyt.shards import ShardReader  # noqa: E402
-from annotate.sources.clevrskills import kinematic  # noqa: E402
-from annotate.validate import _Problems, _read_episodes_meta, validate_dataset  # noqa: E402
-from annotate.validate_content import check_file_digests, check_images, check_stats  # noqa: E402
+from annotate.synth import clevrskills_kinematic as kinematic  # noqa: E402
+from annotate.shards.validate import _Problems, _read_episodes_meta, validate_dataset  # noqa: E402
+from annotate.shards.validate_content import check_file_digests, check_images, check_stats  # noqa: E402
 
 
 def timed(fn, repeat: int = 1) -> float:

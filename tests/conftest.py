@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from annotate.sources.clevrskills import kinematic
+from annotate.synth import clevrskills_kinematic as kinematic
 
 # One episode per task group and object count the paper uses, plus one more place-on-top.
 SMALL_COMPOSITION = {"place-next-to": {2: 1, 3: 1}, "place-on-top": {2: 1, 3: 1}, "stack-tower": {3: 1, 4: 1}}

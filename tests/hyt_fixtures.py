@@ -17,7 +17,7 @@ import pyarrow.parquet as pq
 import pytest
 from typer.testing import CliRunner
 
-from annotate.dataset import data_files
+from annotate.shards.dataset import data_files
 
 _CACHE: dict[str, Any] = {}
 

@@ -9,7 +9,7 @@ it pickle into worker processes.
 
 from __future__ import annotations
 
-from annotate.sources.libero.planner import Plan, PlanningInput, StepEntry
+from annotate.plan.contract import Plan, PlanningInput, StepEntry
 
 GOAL_SCENE = ["akita_black_bowl_1", "plate_1", "wooden_cabinet_1", "flat_stove_1", "wine_bottle_1",
               "cream_cheese_1", "wine_rack_1"]
@@ -76,7 +76,7 @@ def refusing_fallback(inp: PlanningInput) -> Plan:
 
 
 def check_plan(plan: Plan, inp: PlanningInput) -> None:
-    """The Plan invariants of annotate/sources/libero/planner.py."""
+    """The Plan invariants of annotate/plan/contract.py."""
     n = len(plan.subtasks)
     assert n >= 1 and len(plan.starts) == n and len(plan.reasoning) == n
     assert plan.starts[0] == 0

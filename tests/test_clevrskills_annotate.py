@@ -13,12 +13,12 @@ import numpy as np
 import pandas as pd
 import pyarrow.parquet as pq
 
-from annotate.dataset import data_files
-from annotate.motion import PHRASES
-from annotate.sources.clevrskills import kinematic
-from annotate.sources.clevrskills.native import read_episode
+from annotate.shards.dataset import data_files
+from annotate.labels.motion import PHRASES
+from annotate.synth import clevrskills_kinematic as kinematic
+from annotate.formats.clevrskills import read_episode
 from annotate.sources.clevrskills.oracle import oracle_segments
-from annotate.validate import validate_dataset
+from annotate.shards.validate import validate_dataset
 from conftest import invoke
 
 

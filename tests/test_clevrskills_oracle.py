@@ -2,8 +2,8 @@
 
 import pytest
 
-from annotate.sources.clevrskills import kinematic
-from annotate.sources.clevrskills.native import read_episode, write_episode
+from annotate.synth import clevrskills_kinematic as kinematic
+from annotate.formats.clevrskills import read_episode, write_episode
 from annotate.sources.clevrskills.oracle import describe, oracle_segments, resolve_placeholders
 
 

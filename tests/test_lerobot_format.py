@@ -12,8 +12,8 @@ import pandas as pd
 import pyarrow.parquet as pq
 from PIL import Image
 
-from annotate.dataset import data_files
-from annotate.stats import ImageStats, image_episode_stats, image_sample_indices, image_values
+from annotate.shards.dataset import data_files
+from annotate.shards.stats import ImageStats, image_episode_stats, image_sample_indices, image_values
 from tests.conftest import invoke
 
 

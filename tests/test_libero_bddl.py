@@ -7,8 +7,9 @@ from pathlib import Path
 import pytest
 
 from annotate.episode import EpisodeError
-from annotate.sources.libero import phrasing, tasks
-from annotate.sources.libero.bddl import BDDLError, parse_task, resolve_region
+from annotate.plan import phrasing
+from annotate.sources.libero import tasks
+from annotate.formats.bddl import BDDLError, parse_task, resolve_region
 
 SPATIAL = "pick_up_the_black_bowl_from_table_center_and_place_it_on_the_plate"
 

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from annotate.episode import EpisodeError
-from annotate.sources.libero import hdf5
+from annotate.formats import libero_hdf5 as hdf5
 from annotate.sources.libero.orientation import Orientation, orient_boxes, orient_images, orient_points
 
 T, S, H = 6, 92, 8

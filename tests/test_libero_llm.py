@@ -11,7 +11,7 @@ import pytest
 from llm_stub import EchoModel, Reply, StubServer, prompt_kind
 from typer.testing import CliRunner
 
-from annotate.dataset import data_files
+from annotate.shards.dataset import data_files
 from cli import app
 
 pytestmark = pytest.mark.sim

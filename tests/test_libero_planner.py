@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 
 from annotate.episode import EpisodeError
-from annotate.motion import MotionThresholds, displacement_over_horizon
-from annotate.sources.libero import cot
-from annotate.sources.libero.grounded import GroundedPlanner, final_approach, grounded_plan
-from annotate.sources.libero.planner import Plan, PlanningInput, StepEntry
-from annotate.sources.libero.primitives import gripper_spans, motion_primitives
+from annotate.labels.motion import MotionThresholds, displacement_over_horizon
+from annotate.thoughts import libero_cot as cot
+from annotate.plan.grounded import GroundedPlanner, final_approach, grounded_plan
+from annotate.plan.contract import Plan, PlanningInput, StepEntry
+from annotate.labels.primitives import gripper_spans, motion_primitives
 from annotate.sources.libero.source import check_plan, infer_kind, plan_segments
 
 BDDL = """(define (problem LIBERO_Tabletop_Manipulation) (:domain robosuite)

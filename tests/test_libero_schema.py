@@ -7,8 +7,8 @@ import numpy as np
 import pyarrow as pa
 import pytest
 
-from annotate.dataset import column_values, to_arrow
-from annotate.schema import arrow_type, frame_schema, lerobot_feature
+from annotate.shards.dataset import column_values, to_arrow
+from annotate.shards.schema import arrow_type, frame_schema, lerobot_feature
 from annotate.sources.libero.source import LiberoOptions, source_spec
 
 OBJECTS = ("akita_black_bowl_1", "plate_1", "wooden_cabinet_1")

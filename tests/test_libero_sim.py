@@ -19,7 +19,8 @@ from PIL import Image
 from typer.testing import CliRunner
 
 from annotate.resources import resource_dir
-from annotate.sources.libero import hdf5, source
+from annotate.formats import libero_hdf5 as hdf5
+from annotate.sources.libero import source
 from annotate.sources.libero.alignment import OBS_AFTER_ACTION, OBS_BEFORE_ACTION
 from annotate.sources.libero.orientation import Orientation, orient_boxes
 
@@ -131,7 +132,7 @@ def _scramble_arm(f: h5py.File) -> None:
 
 def test_cli_annotates_the_good_and_rejects_the_bad(tmp_path: Path, sample_episode):
     from cli import app
-    from annotate.validate import validate_dataset
+    from annotate.shards.validate import validate_dataset
 
     inp = tmp_path / "in" / "libero_spatial"
     _copy(SAMPLE, inp / SAMPLE.name)

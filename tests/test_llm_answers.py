@@ -9,7 +9,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from annotate.llm.answers import AnswerError, literal_candidates, normalize, parse_plan, parse_starts
+from annotate.plan.llm.answers import AnswerError, literal_candidates, normalize, parse_plan, parse_starts
 
 SUBTASKS = ["pick up the black bowl", "place the bowl on the plate"]
 

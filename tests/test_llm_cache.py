@@ -14,10 +14,10 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-from annotate.llm import ResponseCache, request_key
-from annotate.llm.http_client import OpenAIHTTPClient
-from annotate.llm.planner import LLMPlanner
-from annotate.llm.types import ChatRequest, Message, Sampling
+from annotate.plan.llm import ResponseCache, request_key
+from annotate.plan.llm.http_client import OpenAIHTTPClient
+from annotate.plan.llm.planner import LLMPlanner
+from annotate.plan.llm.types import ChatRequest, Message, Sampling
 from llm_episodes import bowl_on_plate, events_fallback, open_drawer
 from llm_stub import EchoModel, StubServer
 
@@ -86,9 +86,9 @@ CHILD = """
 import sys
 sys.path[:0] = [{repo!r}, {tests!r}]
 from dataclasses import replace
-from annotate.llm.http_client import OpenAIHTTPClient
-from annotate.llm.planner import LLMPlanner
-from annotate.llm.cache import ResponseCache
+from annotate.plan.llm.http_client import OpenAIHTTPClient
+from annotate.plan.llm.planner import LLMPlanner
+from annotate.plan.llm.cache import ResponseCache
 from llm_episodes import bowl_on_plate, open_drawer, events_fallback
 inputs = [replace(f(), instruction=f"{{f().instruction}} {{k}}") for k in range(8) for f in (bowl_on_plate, open_drawer)]
 client = OpenAIHTTPClient({url!r}, "google/gemma-2-9b-it", concurrency=4, timeout=10)

@@ -19,7 +19,7 @@ from typing import Any
 import pytest
 
 from annotate.episode import EpisodeError
-from annotate.llm import (
+from annotate.plan.llm import (
     PROVENANCE_FIELDS,
     LLMPlanner,
     LLMSetupError,
@@ -28,9 +28,9 @@ from annotate.llm import (
     make_client,
     planner_from_options,
 )
-from annotate.llm.http_client import OpenAIHTTPClient, normalize_base_url
-from annotate.llm.prompts import prompts_hash
-from annotate.llm.types import ChatRequest, Message
+from annotate.plan.llm.http_client import OpenAIHTTPClient, normalize_base_url
+from annotate.plan.llm.prompts import prompts_hash
+from annotate.plan.llm.types import ChatRequest, Message
 from llm_episodes import bowl_on_plate, check_plan, events_fallback, open_drawer, refusing_fallback, soup_and_sauce
 from llm_stub import EchoModel, Reply, StubServer, attempt_of, listed_subtasks, prompt_kind
 

@@ -9,8 +9,8 @@ import pytest
 import typer
 from typer.testing import CliRunner
 
-from annotate.llm import cli_options as o
-from annotate.llm import PROVENANCE_FIELDS, LLMSetupError, default_cache_dir, episode_provenance, resolve_model
+from annotate.plan.llm import cli_options as o
+from annotate.plan.llm import PROVENANCE_FIELDS, LLMSetupError, default_cache_dir, episode_provenance, resolve_model
 from llm_episodes import bowl_on_plate, events_fallback
 
 
@@ -42,14 +42,14 @@ def test_grounded_plans_get_the_same_provenance_columns() -> None:
 def test_provenance_rows_make_typed_meta_episodes_columns() -> None:
     import pyarrow as pa
 
-    from annotate.sources.libero.planner import Plan
+    from annotate.plan.contract import Plan
 
     llm = Plan(["pick up the bowl"], [0], ["grasp it"], "llm",
                {"llm_model": "google/gemma-2-9b-it", "llm_backend": "vllm", "llm_prompt_hash": "0123456789abcdef",
                 "llm_plan_attempts": 1, "llm_subtask_attempts": 2, "llm_step_table": "ranges", "llm_fallback_reason": ""})
     grounded = events_fallback(bowl_on_plate())
     rows = [{f"hyt/{k}": v for k, v in episode_provenance(p).items()} for p in (llm, grounded)]
-    table = pa.Table.from_pylist(rows)  # what annotate.dataset writes to meta/episodes
+    table = pa.Table.from_pylist(rows)  # what annotate.shards.dataset writes to meta/episodes
     assert table.schema.field("hyt/llm_plan_attempts").type == pa.int64()
     assert table.schema.field("hyt/llm_fallback_reason").type == pa.string()
     assert table.column("hyt/plan_source").to_pylist() == ["llm", "grounded"]

@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from annotate.llm.prompts import (
+from annotate.plan.llm.prompts import (
     TEMPLATES,
     PromptTooLong,
     StepRun,
@@ -25,8 +25,8 @@ from annotate.llm.prompts import (
     starts_schema,
     subtasks_prompt,
 )
-from annotate.sources.libero.planner import StepEntry
-from annotate.thoughts import template_hash
+from annotate.plan.contract import StepEntry
+from annotate.thoughts.templates import template_hash
 from llm_episodes import bowl_on_plate, make_episode, soup_and_sauce
 
 # The paper's appendix "LIBERO details", with its placeholders filled in.

@@ -24,10 +24,10 @@ import torch
 from tokenizers import Tokenizer, decoders, models, pre_tokenizers, trainers
 from transformers import Gemma2Config, Gemma2ForCausalLM, PreTrainedTokenizerFast
 
-from annotate.llm import LLMPlanner, LLMSetupError, ResponseCache, locate_weights, make_client
-from annotate.llm.hf_client import TransformersClient
-from annotate.llm.prompts import plan_prompt
-from annotate.llm.types import ChatRequest, Message, Sampling
+from annotate.plan.llm import LLMPlanner, LLMSetupError, ResponseCache, locate_weights, make_client
+from annotate.plan.llm.hf_client import TransformersClient
+from annotate.plan.llm.prompts import plan_prompt
+from annotate.plan.llm.types import ChatRequest, Message, Sampling
 from llm_episodes import bowl_on_plate, check_plan, events_fallback
 
 GEMMA_STYLE_TEMPLATE = (

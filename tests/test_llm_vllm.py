@@ -15,10 +15,10 @@ from typing import Any
 
 import pytest
 
-from annotate.llm import LLMSetupError, make_client
-from annotate.llm.prompts import plan_schema, starts_schema
-from annotate.llm.types import ChatRequest, Message, Sampling
-from annotate.llm.vllm_client import VLLMClient, build_vllm_requests, result_from_output, sampling_params, vllm_usable
+from annotate.plan.llm import LLMSetupError, make_client
+from annotate.plan.llm.prompts import plan_schema, starts_schema
+from annotate.plan.llm.types import ChatRequest, Message, Sampling
+from annotate.plan.llm.vllm_client import VLLMClient, build_vllm_requests, result_from_output, sampling_params, vllm_usable
 
 
 @dataclass

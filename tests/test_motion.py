@@ -3,7 +3,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from annotate.motion import CLOSE, PHRASES, MotionThresholds, direction_words, displacement_to_segment_end
+from annotate.labels.motion import CLOSE, PHRASES, MotionThresholds, direction_words, displacement_to_segment_end
 
 
 @pytest.mark.parametrize(

@@ -11,8 +11,8 @@ import sys
 import time
 from pathlib import Path
 
-from annotate.dataset import data_files
-from annotate.sources.clevrskills import kinematic
+from annotate.shards.dataset import data_files
+from annotate.synth import clevrskills_kinematic as kinematic
 from conftest import invoke
 
 META = ("meta/info.json", "meta/stats.json", "meta/tasks.parquet", "meta/episodes/chunk-000/file-000.parquet")

@@ -20,7 +20,8 @@ from typer.testing import CliRunner
 
 from annotate.safe_pickle import loads_restricted
 from annotate.sim.maniskill.tasks import area_points, sample_plan
-from annotate.sources.clevrskills import native, source
+from annotate.formats import clevrskills as native
+from annotate.sources.clevrskills import source
 from annotate.sources.clevrskills.oracle import oracle_segments
 
 pytestmark = pytest.mark.sim

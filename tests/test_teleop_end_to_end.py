@@ -16,11 +16,11 @@ import pytest
 from PIL import Image
 from typer.testing import CliRunner
 
-from annotate.dataset import iter_episode_tables
+from annotate.shards.dataset import iter_episode_tables
 from annotate.resources import resource_dir
-from annotate.sources.teleop import synthetic
+from annotate.synth import teleop as synthetic
 from annotate.sources.teleop.keyframes import closure
-from annotate.validate import validate_dataset
+from annotate.shards.validate import validate_dataset
 from annotate.video import decode_frames
 from cli import app
 

@@ -11,9 +11,9 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from typer.testing import CliRunner
 
-from annotate.dataset import iter_episode_tables, to_arrow
-from annotate.sources.teleop import synthetic
-from annotate.validate import validate_dataset
+from annotate.shards.dataset import iter_episode_tables, to_arrow
+from annotate.synth import teleop as synthetic
+from annotate.shards.validate import validate_dataset
 from cli import app
 
 LANGUAGE = pa.list_(pa.struct([("role", pa.string()), ("content", pa.string()), ("timestamp", pa.float32())]))

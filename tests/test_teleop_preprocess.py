@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 from annotate.sources.teleop.actions import StillTolerance, filter_no_motion, pose_deltas
 from annotate.sources.teleop.instruction import InstructionError, parse_instruction
 from annotate.sources.teleop.resample import TimestampError, detect_fps, resample
-from annotate.sources.teleop.rotations import quat_to_rpy, rpy_to_quat, wrap_angle
+from annotate.rotations import quat_to_rpy, rpy_to_quat, wrap_angle
 
 
 @pytest.mark.parametrize(

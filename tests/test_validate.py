@@ -9,8 +9,8 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from annotate.dataset import data_files
-from annotate.validate import validate_dataset
+from annotate.shards.dataset import data_files
+from annotate.shards.validate import validate_dataset
 from conftest import invoke
 
 

@@ -17,9 +17,9 @@ import pytest
 from PIL import Image
 from typer.testing import CliRunner
 
-from annotate.dataset import iter_episode_tables
+from annotate.shards.dataset import iter_episode_tables
 from annotate.resources import resource_dir
-from annotate.schema import IMAGE_TYPE
+from annotate.shards.schema import IMAGE_TYPE
 
 # The boxes type of schema 1.0 datasets (list<struct{name, bbox[4]}>), which the viewer still reads.
 BOXES_TYPE = pa.list_(pa.struct([("name", pa.string()), ("bbox", pa.list_(pa.int32(), 4))]))

@@ -14,7 +14,7 @@ def validate(
     path: Annotated[Path, typer.Argument(help="A dataset folder written by annotate.")],
 ) -> None:
     """Check a dataset against its schema and manifest; report every problem found at once."""
-    from annotate.validate import validate_dataset
+    from annotate.shards.validate import validate_dataset
 
     problems = validate_dataset(path)
     if not problems:

@@ -27,7 +27,7 @@ from annotate.hyt.action_tokenizer import ActionTokenizer, ActionVocabulary, Tok
 from annotate.hyt.encode import SampleEncoder, check_processor
 from annotate.hyt.modality import ModalitySampler
 from annotate.hyt.samples import PlainSample, plain_sample
-from annotate.dataset_open import UnreadableDataset, load_meta_json
+from annotate.shards.dataset_open import UnreadableDataset, load_meta_json
 from annotate.hyt.shards import DatasetError, EpisodeFrames, EpisodeLocation, ShardReader
 
 _SHUFFLE_SALT = 0x4879_5431  # separates the shuffle's random stream from other uses of the seed

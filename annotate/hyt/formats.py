@@ -6,7 +6,7 @@
 
 The modality tokens are plain text, as in the paper ("modality variables defined as simple
 texts, such as <act>"), so no vocabulary change is needed for them. Rendering goes through
-jinja2 with StrictUndefined (annotate.thoughts.render) and is cached: a dataset has few distinct
+jinja2 with StrictUndefined (annotate.thoughts.templates.render) and is cached: a dataset has few distinct
 (task, gripper, thought) combinations, so formatting costs a dictionary look-up per sample.
 """
 
@@ -15,7 +15,7 @@ from __future__ import annotations
 from functools import lru_cache
 
 from annotate.hyt.modality import MODALITIES, MODALITY_TOKENS
-from annotate.thoughts import render
+from annotate.thoughts.templates import render
 
 TEMPLATES: dict[str, str] = {m: f"hyt/{m}.j2" for m in MODALITIES}
 

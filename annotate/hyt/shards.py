@@ -1,6 +1,6 @@
 """Read access to an annotated dataset for training: where each episode is, and its columns.
 
-A dataset folder (annotate.dataset) holds data/chunk-NNN/file-NNN.parquet with one row group per
+A dataset folder (annotate.shards.dataset) holds data/chunk-NNN/file-NNN.parquet with one row group per
 episode. Training streams episode by episode, so the unit here is an `EpisodeLocation` (file, row
 group) found from the Parquet footers alone; nothing but metadata is read when a dataset opens.
 Opening also checks, once and with errors that say what to do, everything the HyT samples need:
@@ -17,8 +17,8 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from annotate.dataset_open import UnreadableDataset, open_for_reading
-from annotate.schema import IMAGE_TYPE
+from annotate.shards.dataset_open import UnreadableDataset, open_for_reading
+from annotate.shards.schema import IMAGE_TYPE
 
 IMAGE_COLUMN = "observation.images.base"
 TEXT_COLUMNS = ("task_prompt", "thought")

@@ -17,7 +17,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from annotate.dataset import data_files
+from annotate.shards.dataset import data_files
 from annotate.report.columns import Box, ObjectLayout, Point, read_boxes, read_points
 from annotate.viz.columns import ViewColumns, is_image_type, view_columns
 from annotate.viz.dataset import ViewDataset, open_dataset

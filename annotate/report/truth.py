@@ -227,7 +227,7 @@ def _teleop(labels: LabelTable, episodes: dict[int, Episode], base: Path) -> Sco
 
 def _clevrskills(labels: LabelTable, episodes: dict[int, Episode], base: Path) -> Scores | None:
     from annotate.episode import EpisodeError
-    from annotate.sources.clevrskills import native
+    from annotate.formats import clevrskills as native
     from annotate.sources.clevrskills.oracle import oracle_segments
 
     if not base.is_dir():

@@ -157,7 +157,7 @@ def _run_job(job: Job, out_root: str) -> dict[str, Any]:
     """Generate one seed; stage the demo when it succeeds. Returns a small, picklable record."""
     from annotate.sim.maniskill.episode import EpisodeConfig, run_episode
     from annotate.sim.maniskill.tasks import PlanError, sample_plan
-    from annotate.sources.clevrskills.native import write_episode
+    from annotate.formats.clevrskills import write_episode
 
     options: GenerateOptions = _WORKER["options"]
     record: dict[str, Any] = {"cell": job.cell, "seed": job.seed}
@@ -239,7 +239,7 @@ def _identity(options: GenerateOptions, cell: Cell) -> dict[str, Any]:
 
 
 def _existing(out: Path, folder: str, seed: int) -> bool:
-    from annotate.sources.clevrskills.native import EP_INFO
+    from annotate.formats.clevrskills import EP_INFO
 
     return (out / folder / f"traj_{seed}" / EP_INFO).exists()
 

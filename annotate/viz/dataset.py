@@ -20,10 +20,10 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 from PIL import Image
 
-from annotate.dataset import DATA_PATH, data_files
-from annotate.schema import IMAGE_TYPE
+from annotate.shards.dataset import DATA_PATH, data_files
+from annotate.shards.schema import IMAGE_TYPE
 from annotate.video import jpeg_size
-from annotate.dataset_open import UnreadableDataset, open_for_reading, unfinished_run
+from annotate.shards.dataset_open import UnreadableDataset, open_for_reading, unfinished_run
 
 # The columns without which there is nothing to inspect.
 REQUIRED_COLUMNS = ("frame_index", "observation.state", "thought", "subtask", "task_prompt")

@@ -15,7 +15,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from typer.testing import CliRunner
 
-from annotate.dataset import data_files, file_digests
+from annotate.shards.dataset import data_files, file_digests
 from annotate.resources import resource_dir
 
 

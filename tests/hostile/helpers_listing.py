@@ -73,7 +73,7 @@ def lerobot_v3_input(tmp: Path) -> Path:
 
 
 def lerobot_v21_input(tmp: Path, n: int = 3) -> Path:
-    from annotate.sources.teleop import synthetic
+    from annotate.synth import teleop as synthetic
 
     return synthetic.write_lerobot_v21(tmp / "lerobot_v21", [synthetic.synthesize(i) for i in range(n)], camera_kind=None)
 

@@ -89,8 +89,8 @@ def test_an_episode_past_the_worker_limit_fails_alone(clevr_input, tmp_path):
 
     from rich.console import Console
 
-    from annotate.dataset import read_manifest
-    from annotate.motion import MotionThresholds
+    from annotate.shards.dataset import read_manifest
+    from annotate.labels.motion import MotionThresholds
     from annotate.pipeline import run
     from annotate.sources.clevrskills import source as clevr
     from annotate.subset import select
@@ -158,7 +158,7 @@ def test_libero_file_declaring_huge_frames_cannot_take_over_the_run(tmp_path):
 
 def test_libero_demo_with_unwritten_frames_of_the_right_size_is_refused(tmp_path):
     from annotate.episode import EpisodeError
-    from annotate.sources.libero import hdf5
+    from annotate.formats import libero_hdf5 as hdf5
 
     liar = tmp_path / "liar_demo.hdf5"
     libero_unwritten_images(liar, side=128, steps=40)

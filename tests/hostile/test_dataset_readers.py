@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from annotate.dataset import data_files
+from annotate.shards.dataset import data_files
 from annotate.hyt import HyTDataset
 from annotate.hyt.shards import DatasetError
 from helpers_dataset import (

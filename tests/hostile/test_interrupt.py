@@ -12,7 +12,7 @@ import time
 
 import pytest
 
-from annotate.sources.clevrskills import kinematic
+from annotate.synth import clevrskills_kinematic as kinematic
 from helpers_listing import REPO, assert_same_dataset, invoke
 
 pytestmark = pytest.mark.timeout(300)

@@ -15,8 +15,8 @@ import pytest
 from rich.console import Console
 from typer.testing import CliRunner
 
-from annotate.dataset import data_files, read_manifest
-from annotate.motion import MotionThresholds
+from annotate.shards.dataset import data_files, read_manifest
+from annotate.labels.motion import MotionThresholds
 from annotate.pipeline import print_summary, run
 from annotate.sources.clevrskills import source as clevr
 from annotate.subset import select

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from annotate.dataset import data_files, dataset_files
+from annotate.shards.dataset import data_files, dataset_files
 from helpers_dataset import (
     add_stray_data_file, build, change_action, cli, copy_dataset, deep_json, delete_data_file, damage_zstd_page,
     edit_stats, episodes_past_the_data, fifo_in, flat, flip_jpeg_bytes, rehash_manifest, remove_manifest, set_info, truncate_jpeg,

@@ -31,15 +31,15 @@ from typing import Any
 
 import numpy as np
 
-from annotate.dataset import atomic_write_json
+from annotate.shards.dataset import atomic_write_json
 from annotate.sim.libero.labels import mask_boxes
 from annotate.sim.libero.policy import PoseController, Rollout, run_script, script_for
-from annotate.sim.libero.rotations import quaternion_xyzw, rotation_vector
+from annotate.rotations import quaternion_xyzw, rotation_vector
 from annotate.sim.libero.render import Renderer
 from annotate.sim.libero.scene import AGENTVIEW, WRIST, LiberoScene, scene_for
-from annotate.sources.libero import hdf5
+from annotate.formats import libero_hdf5 as hdf5
 from annotate.sources.libero.alignment import OBS_AFTER_ACTION, OBS_BEFORE_ACTION
-from annotate.sources.libero.bddl import parse_task
+from annotate.formats.bddl import parse_task
 
 PHASES_FORMAT = "hyt-annotate/libero-scripted-phases/1"
 SETTLE_STEPS = 10

@@ -19,10 +19,10 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from annotate.sim.libero.camera import box_corners
-from annotate.sim.libero.rotations import rotation_vector
+from annotate.rotations import rotation_vector
 from annotate.sim.libero.scene import LiberoScene
-from annotate.sources.libero import phrasing
-from annotate.sources.libero.bddl import Task, resolve_region
+from annotate.plan import phrasing
+from annotate.formats.bddl import Task, resolve_region
 
 OPEN, CLOSE = -1.0, 1.0
 POS_SCALE = 0.05  # metres per unit action (OSC_POSE output_max)

@@ -15,7 +15,7 @@ import numpy as np
 from annotate.sim.libero.camera import Camera
 from annotate.sim.libero.labels import GeomSet, OwnerPoints, distances, mask_boxes, projected_boxes
 from annotate.sim.libero.render import Renderer
-from annotate.sim.libero.rotations import rotation_vector
+from annotate.rotations import rotation_vector
 from annotate.sim.libero.scene import AGENTVIEW, LiberoScene
 
 

@@ -26,7 +26,7 @@ from annotate.sim.maniskill.solvers import Ctx, Solver
 from annotate.sim.maniskill.suction import HOLD_GAP, SuctionCup
 from annotate.sim.maniskill.tasks import TaskPlan
 from annotate.sim.maniskill.world import World
-from annotate.sources.clevrskills.native import NativeEpisode
+from annotate.formats.clevrskills import NativeEpisode
 
 SETTLE_STEPS = 3  # success must hold this many consecutive steps
 STEPS_PER_GOAL = 160

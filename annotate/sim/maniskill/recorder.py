@@ -14,7 +14,7 @@ import numpy as np
 
 from annotate.sim.maniskill.suction import SuctionCup
 from annotate.sim.maniskill.world import World, quat_to_matrix
-from annotate.sources.clevrskills.native import NativeEpisode
+from annotate.formats.clevrskills import NativeEpisode
 
 CAMERAS = ("base_camera", "hand_camera")
 CAMERA_PARAMS = ("cam2world_gl", "extrinsic_cv", "intrinsic_cv")

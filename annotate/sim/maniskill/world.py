@@ -15,43 +15,9 @@ import sapien
 
 from annotate.sim.maniskill.scene import HytClevrSkillsEnv
 from annotate.sim.maniskill.shapes import SHAPES, Shape
+from annotate.rotations import quat_multiply, quat_to_matrix, rotvec_between  # noqa: F401 (solvers, recorder)
 
 GRAVITY = 9.81
-
-
-def quat_to_matrix(q: np.ndarray) -> np.ndarray:
-    """Rotation matrix of a unit quaternion [w, x, y, z]."""
-    w, x, y, z = q
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
-
-
-def rotvec_between(q_from: np.ndarray, q_to: np.ndarray) -> np.ndarray:
-    """Axis-angle vector r, in q_from's own frame, with q_to = q_from * exp(r)."""
-    w0, v0 = q_from[0], -np.asarray(q_from[1:])  # conjugate of q_from
-    w1, v1 = q_to[0], np.asarray(q_to[1:])
-    w = w0 * w1 - v0 @ v1
-    v = w0 * v1 + w1 * v0 + np.cross(v0, v1)
-    if w < 0:  # the short way round
-        w, v = -w, -v
-    s = np.linalg.norm(v)
-    if s < 1e-12:
-        return np.zeros(3)
-    return v / s * 2 * np.arctan2(s, w)
-
-
-def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    w0, x0, y0, z0 = a
-    w1, x1, y1, z1 = b
-    return np.array([
-        w0 * w1 - x0 * x1 - y0 * y1 - z0 * z1,
-        w0 * x1 + x0 * w1 + y0 * z1 - z0 * y1,
-        w0 * y1 - x0 * z1 + y0 * w1 + z0 * x1,
-        w0 * z1 + x0 * y1 - y0 * x1 + z0 * w1,
-    ])
 
 
 @dataclass

@@ -1,6 +1,6 @@
 """Where the objects are, for the viewer and the report: ClevrSkills' projected mesh boxes of
 the base camera (`extra/actor_mesh_bbox/base_camera/<name>_<id>.npy`) and the actors' world
-positions (`extra/actors.npy`), in the dataset-wide object columns of annotate.objects.
+positions (`extra/actors.npy`), in the dataset-wide object columns of annotate.labels.objects.
 
 Both are read defensively (exact shapes, finite values, a bounded number of objects, regular
 files inside the demo folder); a demo without them gets false masks, since they are a help for
@@ -18,9 +18,9 @@ import numpy as np
 
 from annotate import safe_io
 from annotate.episode import EpisodeError, EpisodeRef
-from annotate.objects import bounded_object_list
-from annotate.objects import object_columns as shared_columns
-from annotate.sources.clevrskills import native
+from annotate.labels.objects import bounded_object_list
+from annotate.labels.objects import object_columns as shared_columns
+from annotate.formats import clevrskills as native
 
 BOX_DIR = "extra/actor_mesh_bbox/base_camera"
 ACTORS = "extra/actors.npy"
@@ -92,7 +92,7 @@ def dataset_objects(selected: list[EpisodeRef]) -> tuple[str, ...]:
 
 def object_columns(folder: Path, info: dict[str, Any], num_steps: int, video_size: tuple[int, int] | None,
                    image_size: int | None, objects: tuple[str, ...]) -> dict[str, Any]:
-    """The object columns (annotate.objects) of one demo: positions from actors.npy (no slot in
+    """The object columns (annotate.labels.objects) of one demo: positions from actors.npy (no slot in
     the scene when it is missing or malformed), and boxes in the stored image's pixels when
     images are stored (`image_size`); a box is visible when its mesh box overlaps the frame."""
     ids, names = slot_names(folder, info)

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from annotate.episode import EpisodeError, Segment
-from annotate.thoughts import render
+from annotate.thoughts.templates import render
 
 MOVING_SOLVERS = frozenset({"Move3dSolver"})
 PICK_PLACE_SOLVERS = frozenset({"PickMove3dPlaceSolver"})

@@ -17,12 +17,12 @@ import numpy as np
 
 from annotate import safe_io
 from annotate.episode import AnnotatedEpisode, EpisodeError, EpisodeRef
-from annotate.motion import MotionThresholds
-from annotate.objects import feature_names as object_feature_names
-from annotate.sources.clevrskills import native
+from annotate.labels.motion import MotionThresholds
+from annotate.labels.objects import feature_names as object_feature_names
+from annotate.formats import clevrskills as native
 from annotate.sources.clevrskills.objects import object_columns, video_size
 from annotate.sources.clevrskills.oracle import oracle_segments, resolve_placeholders
-from annotate.thoughts import render, step_labels, task_prompt
+from annotate.thoughts.templates import render, step_labels, task_prompt
 from annotate.video import decode_frames, jpeg_bytes
 
 if TYPE_CHECKING:

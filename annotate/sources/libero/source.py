@@ -27,16 +27,18 @@ import numpy as np
 
 from annotate import safe_io
 from annotate.episode import AnnotatedEpisode, EpisodeError, EpisodeRef, Segment
-from annotate.motion import MotionThresholds
-from annotate.objects import bounded_object_list, object_columns
-from annotate.objects import feature_names as object_feature_names
-from annotate.sources.libero import alignment, cot, hdf5, tasks
-from annotate.sources.libero.grounded import GroundedPlanner
+from annotate.labels.motion import MotionThresholds
+from annotate.labels.objects import bounded_object_list, object_columns
+from annotate.labels.objects import feature_names as object_feature_names
+from annotate.sources.libero import alignment, tasks
+from annotate.thoughts import libero_cot as cot
+from annotate.formats import libero_hdf5 as hdf5
+from annotate.plan.grounded import GroundedPlanner
 from annotate.sources.libero.orientation import Orientation, orient_boxes, orient_images, orient_points
-from annotate.llm.provenance import PROVENANCE_FIELDS, episode_provenance
-from annotate.sources.libero.planner import Plan, Planner, PlanningInput, StepEntry
-from annotate.sources.libero.primitives import Primitives, finger_opening, motion_primitives
-from annotate.thoughts import task_prompt
+from annotate.plan.llm.provenance import PROVENANCE_FIELDS, episode_provenance
+from annotate.plan.contract import Plan, Planner, PlanningInput, StepEntry
+from annotate.labels.primitives import Primitives, finger_opening, motion_primitives
+from annotate.thoughts.templates import task_prompt
 from annotate.video import jpeg_bytes
 
 if TYPE_CHECKING:

@@ -15,7 +15,7 @@ from functools import cache
 from pathlib import Path
 
 from annotate.episode import EpisodeError
-from annotate.sources.libero.bddl import BDDLError, Task, parse_task
+from annotate.formats.bddl import BDDLError, Task, parse_task
 
 STANDARD_SUITES = ("libero_spatial", "libero_object", "libero_goal", "libero_10", "libero_90")
 _SUFFIX = re.compile(r"(_no_noops|_openvla|_regenerated|_demos?)$")

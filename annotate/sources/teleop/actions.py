@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from annotate.sources.teleop.rotations import wrap_angle
+from annotate.rotations import wrap_angle
 
 ACTION_NAMES = ["dx", "dy", "dz", "droll", "dpitch", "dyaw", "gripper"]
 

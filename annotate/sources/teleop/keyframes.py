@@ -26,7 +26,7 @@ import numpy as np
 
 from annotate.episode import Segment
 from annotate.sources.teleop.instruction import PlaceInstruction
-from annotate.thoughts import render
+from annotate.thoughts.templates import render
 
 SUBTASK_TEMPLATE = "teleop/subtask.j2"
 

@@ -38,8 +38,8 @@ import pyarrow as pa
 
 from annotate import safe_io
 from annotate.episode import AnnotatedEpisode, EpisodeError, EpisodeRef, check_finite
-from annotate.motion import MotionThresholds
-from annotate.schema import IMAGE_TYPE, LEROBOT_LANGUAGE_COLUMNS, frame_schema, lerobot_type
+from annotate.labels.motion import MotionThresholds
+from annotate.shards.schema import IMAGE_TYPE, LEROBOT_LANGUAGE_COLUMNS, frame_schema, lerobot_type
 from annotate.sources.teleop import lerobot, plain
 from annotate.sources.teleop.actions import ACTION_NAMES, StillTolerance, filter_no_motion
 from annotate.sources.teleop.columns import Catalog, ColumnError, Pick, extract, resolve_role
@@ -48,8 +48,8 @@ from annotate.sources.teleop.instruction import InstructionError, parse_instruct
 from annotate.sources.teleop.keyframes import GripperThresholds, KeyframeError, closure, find_keyframes, subtask_segments
 from annotate.sources.teleop.layout import LEROBOT_INDEX_COLUMNS, PLAIN, Camera, InputLayout, LayoutError, detect_kind
 from annotate.sources.teleop.resample import TimestampError, resample
-from annotate.sources.teleop.rotations import quat_to_rpy, wrap_angle
-from annotate.thoughts import step_labels, task_prompt
+from annotate.rotations import quat_to_rpy, wrap_angle
+from annotate.thoughts.templates import step_labels, task_prompt
 
 if TYPE_CHECKING:
     from annotate.pipeline import SourceSpec

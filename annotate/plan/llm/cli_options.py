@@ -1,0 +1,47 @@
+"""The `--llm*` options of `annotate libero`, declared once (Typer), for the command to reuse.
+
+    from annotate.plan.llm.cli_options import LLM, LLMUrl, LLMBackend, LLMConcurrency, LLMCache, ...
+    def libero(..., llm: LLM = None, llm_url: LLMUrl = None, ...):
+        planner = planner_from_options(llm, fallback=grounded_plan, llm_url=llm_url, ...) if llm else None
+
+Each alias carries its flag name, default-free type and help text; defaults are given at the
+parameter, as Typer expects with Annotated.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+PANEL = "LLM planning (the paper's plan and step-to-subtask prompts)"
+
+LLM = Annotated[Optional[str], typer.Option(
+    "--llm", rich_help_panel=PANEL,
+    help="Plan subtasks with this model: gemma-2-9b (= google/gemma-2-9b-it, the paper's), another model id, or a "
+         "folder of weights. Local weights run on vLLM when it and a GPU are present, else transformers. "
+         "Without --llm the grounded planner labels every episode.")]
+LLMUrl = Annotated[Optional[str], typer.Option(
+    "--llm-url", rich_help_panel=PANEL,
+    help="Ask an OpenAI-compatible server instead of loading weights (vllm serve, llama.cpp server, ollama), "
+         "e.g. http://127.0.0.1:8000/v1.")]
+LLMBackend = Annotated[str, typer.Option(
+    "--llm-backend", rich_help_panel=PANEL, help="auto, vllm, transformers or http (auto: see --llm).")]
+LLMConcurrency = Annotated[int, typer.Option(
+    "--llm-concurrency", min=1, rich_help_panel=PANEL, help="Requests in flight to the --llm-url server.")]
+LLMCache = Annotated[Optional[Path], typer.Option(
+    "--llm-cache", rich_help_panel=PANEL,
+    help="Folder of cached answers (default $HYT_LLM_CACHE or ~/.cache/hyt-annotate/llm); a rerun asks the model "
+         "nothing it has answered.")]
+LLMTimeout = Annotated[float, typer.Option(
+    "--llm-timeout", min=0.001, rich_help_panel=PANEL, help="Seconds to wait for one answer from the server.")]
+LLMRetries = Annotated[int, typer.Option(
+    "--llm-retries", min=0, rich_help_panel=PANEL, help="Retries (with backoff) on HTTP 429 / 5xx / dropped connections.")]
+LLMMaxAttempts = Annotated[int, typer.Option(
+    "--llm-max-attempts", min=1, rich_help_panel=PANEL,
+    help="Answers asked per prompt (the first plus re-asks with the validation error) before the grounded planner "
+         "labels the episode.")]
+LLMContextTokens = Annotated[Optional[int], typer.Option(
+    "--llm-context-tokens", min=256, rich_help_panel=PANEL,
+    help="The model's context window in tokens (default: from the model's config; 8192 for a server).")]

@@ -1,0 +1,78 @@
+"""`annotate clevrskills`: native ClevrSkills demos -> a HyT-labelled LeRobot dataset."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from annotate.commands.common import AxisCm, FileMb, Images, Overwrite, Quiet, SubsetSeed, check_run_options, listing_interruptible, default_workers, fail, no_episodes, run_or_fail, select_or_fail, MaxWorkerMb
+from annotate.workers import DEFAULT_MAX_WORKER_MB
+
+clevrskills_app = typer.Typer(
+    help="Annotate ClevrSkills demos (native traj_* folders) with the oracle's subtasks and motion directions.",
+    rich_markup_mode="rich",
+)
+
+
+@clevrskills_app.callback(
+    invoke_without_command=True,
+    epilog=(
+        "Examples:\n\n"
+        "  annotate clevrskills                                    # bundled data_samples/clevrskills\n\n"
+        "  annotate clevrskills --input /data/clevrskills --demos 3000 --out runs/cs3000 --workers 8\n\n"
+        "  annotate clevrskills --input demos/ --demos 300 --images none   # labels only\n\n"
+        "A killed run resumes when the same command is run again. --demos N takes the same nested,\n"
+        "stratified subset on every machine (300 inside 750 inside 1500 inside 3000)."
+    ),
+)
+def clevrskills(
+    ctx: typer.Context,
+    input: Annotated[Optional[Path], typer.Option("--input", "-i", help="Folder searched recursively for traj_* episodes. Default: the bundled samples.")] = None,
+    out: Annotated[Optional[Path], typer.Option("--out", "-o", help="Output dataset folder. Default: ./annotations/clevrskills.")] = None,
+    demos: Annotated[Optional[int], typer.Option(help="Annotate a stratified, nested subset of N demos (per task group 25% 2 objects, 50% 3, 25% 4). Default: all.")] = None,
+    seed: SubsetSeed = 0,
+    workers: Annotated[int, typer.Option(help="Worker processes (the output is identical for any number).")] = default_workers(),
+    images: Annotated[Images, typer.Option(help="jpeg: store the base camera frame per step; none: labels only.")] = Images.jpeg,
+    image_size: Annotated[int, typer.Option(help="Side of the stored square frames, pixels.")] = 224,
+    close_cm: Annotated[float, typer.Option(help="Under this distance to the subtask's end the motion word is 'close'.")] = 1.0,
+    axis_cm: AxisCm = 1.0,
+    file_mb: FileMb = 100.0,
+    overwrite: Overwrite = False,
+    quiet: Quiet = False,
+    max_worker_mb: MaxWorkerMb = DEFAULT_MAX_WORKER_MB,
+) -> None:
+    """Annotate ClevrSkills demos: subtasks from the oracle trace, motion direction, gripper state."""
+    if ctx.invoked_subcommand is not None:
+        return
+    from annotate.labels.motion import MotionThresholds
+    from annotate.resources import resource_dir
+    from annotate.sources.clevrskills import source
+
+    check_run_options(workers, file_mb, demos, **{"--close-cm": close_cm, "--axis-cm": axis_cm})
+    input_path = (input or resource_dir("data_samples") / "clevrskills").resolve()
+    out_path = (out or Path("annotations") / "clevrskills").resolve()
+    if image_size < 16:
+        fail("--image-size must be at least 16")
+    try:
+        thresholds = MotionThresholds(close_cm=close_cm, axis_cm=axis_cm)
+        with listing_interruptible(input_path):
+            refs, listing_rejects = source.list_episodes(input_path)
+    except (ValueError, FileNotFoundError) as exc:
+        fail(str(exc))
+    if not refs:
+        no_episodes(input_path, "traj_* episode folders", listing_rejects)
+    selected = select_or_fail(refs, demos, seed, input_path)
+    from annotate.sources.clevrskills.objects import dataset_objects
+
+    try:
+        objects = dataset_objects(selected)
+    except ValueError as exc:
+        fail(str(exc))
+    options = source.ClevrSkillsOptions(images=images.value, image_size=image_size, thresholds=thresholds, objects=objects)
+    summary = run_or_fail(source.source_spec(options), selected, refs=refs, listing_rejects=listing_rejects,
+                          input_path=input_path, out_path=out_path, demos=demos, seed=seed, workers=workers,
+                          file_mb=file_mb, overwrite=overwrite, quiet=quiet,
+                          max_worker_mb=max_worker_mb)
+    raise typer.Exit(summary.exit_code)

@@ -1,0 +1,161 @@
+"""`annotate teleop`: teleop pick-and-place demos -> a HyT-labelled LeRobot dataset."""
+
+from __future__ import annotations
+
+import math
+from enum import Enum
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from annotate.commands.common import AxisCm, FileMb, Images, Overwrite, Quiet, SubsetSeed, console, check_number, check_run_options, listing_interruptible, default_workers, fail, no_episodes, run_or_fail, select_or_fail, MaxWorkerMb
+from annotate.workers import DEFAULT_MAX_WORKER_MB
+
+SAMPLE_DATASETS = ("lerobot_v3", "plain")
+
+
+class Angles(str, Enum):
+    rad = "rad"
+    deg = "deg"
+
+
+class QuatOrder(str, Enum):
+    xyzw = "xyzw"
+    wxyz = "wxyz"
+
+
+teleop_app = typer.Typer(
+    help="Annotate teleop pick-and-place demos (LeRobot v3.0 / v2.1 or plain recordings) with the paper's gripper keyframes.",
+    rich_markup_mode="rich",
+)
+
+
+@teleop_app.callback(
+    invoke_without_command=True,
+    epilog=(
+        "Examples:\n\n"
+        "  annotate teleop                                                   # bundled data_samples/teleop -> ./annotations/teleop/<name>\n\n"
+        "  annotate teleop --input /data/xarm_teleop --keyframe-cm 3 --out runs/teleop\n\n"
+        "  annotate teleop --input recs/ --position tcp_x,tcp_y,tcp_z --orientation rx,ry,rz --angles deg \\\n"
+        "      --gripper gripper_pos --gripper-open-value 850 --gripper-closed-value 0\n\n"
+        "  annotate teleop --input lerobot_ds/ --position 'observation.state[0:3]' --orientation 'observation.state[3:7]' \\\n"
+        "      --gripper 'observation.state[7]' --camera observation.images.front\n\n"
+        "Input: a LeRobot v3.0 or v2.1 dataset (meta/info.json), or a folder of per-episode CSV / Parquet\n"
+        "recordings with episodes.jsonl / episodes.csv naming each file and its task (optional 'video': an\n"
+        "mp4 whose frame i is row i). Tasks must read 'place the {obj1} {position} the {obj2}'.\n\n"
+        "Column specs: NAME, NAME[i], NAME[i:j], NAME[entry] (LeRobot names), or a bare entry name of\n"
+        "observation.state. Positions are taken in the robot base frame (+x forward, +y left, +z up);\n"
+        "--axes says otherwise. A killed run resumes when the same command is run again."
+    ),
+)
+def teleop(
+    ctx: typer.Context,
+    input: Annotated[Optional[Path], typer.Option("--input", "-i", help="A LeRobot dataset or a folder of plain recordings. Default: the bundled samples.")] = None,
+    out: Annotated[Optional[Path], typer.Option("--out", "-o", help="Output dataset folder. Default: ./annotations/teleop (the samples: one folder each inside it).")] = None,
+    keyframe_cm: Annotated[float, typer.Option(help="Keyframes (i) and (iii): the first step within this distance of the grasp / release position.")] = 3.0,
+    fps_in: Annotated[Optional[float], typer.Option(help="The recording rate. Default: detected from the timestamps (and checked against this when given).")] = None,
+    fps_out: Annotated[float, typer.Option(help="Resample to this rate (the paper: 60 Hz -> 10 Hz).")] = 10.0,
+    timestamp: Annotated[Optional[str], typer.Option(help="Timestamp column, seconds. Default: timestamp, time, t, ...")] = None,
+    position: Annotated[Optional[str], typer.Option(help="End-effector position, 3 values. Default: x,y,z / ee_x,... / ee_pos / ...")] = None,
+    orientation: Annotated[Optional[str], typer.Option(help="Orientation: 3 values roll,pitch,yaw or 4 quaternion values. Default: roll,pitch,yaw / qx,qy,qz,qw / ...")] = None,
+    gripper: Annotated[Optional[str], typer.Option(help="Gripper opening, 1 value. Default: gripper / gripper_opening / ...")] = None,
+    angles: Annotated[Angles, typer.Option(help="Unit of roll / pitch / yaw columns.")] = Angles.rad,
+    quat_order: Annotated[QuatOrder, typer.Option(help="Component order of a 4-value orientation.")] = QuatOrder.xyzw,
+    gripper_open_value: Annotated[float, typer.Option(help="The gripper reading when fully open.")] = 1.0,
+    gripper_closed_value: Annotated[float, typer.Option(help="The gripper reading when fully closed.")] = 0.0,
+    close_at: Annotated[float, typer.Option(help="Hysteresis: closed once the closure (0 open .. 1 closed) reaches this.")] = 0.25,
+    open_at: Annotated[float, typer.Option(help="Hysteresis: open again once the closure falls to this.")] = 0.10,
+    max_attempts: Annotated[int, typer.Option(help="Reject episodes whose successful grasp comes after more attempts than this.")] = 3,
+    still_mm: Annotated[float, typer.Option(help="No-motion: |dx| under this on every axis, millimetres ...")] = 0.01,
+    still_deg: Annotated[float, typer.Option(help="... and |dphi| under this, degrees ...")] = 0.01,
+    still_gripper: Annotated[float, typer.Option(help="... and the closure changes less than this (0..1).")] = 0.05,
+    max_gap_s: Annotated[float, typer.Option(help="Reject episodes whose timestamps jump by more than this (a paused or spliced recording).")] = 0.5,
+    axes: Annotated[str, typer.Option(help="The recording axes along forward, left, up (e.g. -y,x,z), for the motion words.")] = "x,y,z",
+    images: Annotated[Images, typer.Option(help="jpeg: store the camera frame per step; none: labels only.")] = Images.jpeg,
+    camera: Annotated[Optional[str], typer.Option(help="The camera written as observation.images.base. Default: the first one.")] = None,
+    image_size: Annotated[int, typer.Option(help="Side of the stored square base-camera frames, pixels.")] = 224,
+    close_cm: Annotated[float, typer.Option(help="Under this distance to the subtask's end the motion word is 'close'.")] = 1.0,
+    axis_cm: AxisCm = 1.0,
+    demos: Annotated[Optional[int], typer.Option(help="Annotate a deterministic subset of N episodes. Default: all.")] = None,
+    seed: SubsetSeed = 0,
+    workers: Annotated[int, typer.Option(help="Worker processes (the output is identical for any number).")] = default_workers(),
+    file_mb: FileMb = 100.0,
+    overwrite: Overwrite = False,
+    quiet: Quiet = False,
+    max_worker_mb: MaxWorkerMb = DEFAULT_MAX_WORKER_MB,
+) -> None:
+    """Annotate teleop demos: 10 Hz steps, [dx, dphi, gripper] actions, gripper keyframes, subtasks and motion."""
+    if ctx.invoked_subcommand is not None:
+        return
+    from annotate.labels.motion import MotionThresholds
+    from annotate.resources import resource_dir
+    from annotate.sources.teleop.actions import StillTolerance
+    from annotate.sources.teleop.keyframes import GripperThresholds
+
+    check_run_options(workers, file_mb, demos, **{
+        "--fps-out": fps_out, "--fps-in": fps_in, "--keyframe-cm": keyframe_cm, "--max-gap-s": max_gap_s,
+        "--close-cm": close_cm, "--axis-cm": axis_cm})
+    for flag, value in (("--still-mm", still_mm), ("--still-deg", still_deg), ("--still-gripper", still_gripper),
+                        ("--close-at", close_at), ("--open-at", open_at)):
+        check_number(flag, value, strict=False)
+    for flag, value in (("--gripper-open-value", gripper_open_value), ("--gripper-closed-value", gripper_closed_value)):
+        check_number(flag, value, minimum=-math.inf)
+    if image_size < 16:
+        fail("--image-size must be at least 16")
+    if gripper_open_value == gripper_closed_value:
+        fail("--gripper-open-value and --gripper-closed-value must differ")
+    try:
+        settings = dict(
+            fps_out=fps_out, fps_in=fps_in, keyframe_cm=keyframe_cm, angles=angles.value, quat_order=quat_order.value,
+            gripper_open_value=gripper_open_value, gripper_closed_value=gripper_closed_value,
+            gripper=GripperThresholds(close_at=close_at, open_at=open_at, max_attempts=max_attempts),
+            still=StillTolerance(still_m=still_mm / 1000.0, still_rad=still_deg * 3.141592653589793 / 180.0, still_gripper=still_gripper),
+            max_gap_s=max_gap_s, axes=axes, images=images.value, image_size=image_size, camera=camera,
+            thresholds=MotionThresholds(close_cm=close_cm, axis_cm=axis_cm),
+        )
+    except ValueError as exc:
+        fail(str(exc))
+    specs = {"timestamp": timestamp, "position": position, "orientation": orientation, "gripper": gripper}
+    common = dict(demos=demos, seed=seed, workers=workers, file_mb=file_mb, overwrite=overwrite, quiet=quiet,
+                          max_worker_mb=max_worker_mb)
+    if input is None:
+        samples = resource_dir("data_samples") / "teleop"
+        base = (out or Path("annotations") / "teleop").resolve()
+        codes = [_annotate_one((samples / name).resolve(), base / name, specs, settings, **common) for name in SAMPLE_DATASETS]
+        raise typer.Exit(max(codes))
+    raise typer.Exit(_annotate_one(input.resolve(), (out or Path("annotations") / "teleop").resolve(), specs, settings, **common))
+
+
+def _annotate_one(input_path: Path, out_path: Path, specs: dict[str, str | None], settings: dict, *, demos: int | None,
+                  seed: int, workers: int, file_mb: float, overwrite: bool, quiet: bool, max_worker_mb: int) -> int:
+    """Annotate one input into one dataset; returns the exit status."""
+    from annotate.sources.teleop import source
+    from annotate.sources.teleop.columns import ColumnError
+    from annotate.sources.teleop.layout import LayoutError
+    from annotate.sources.teleop.summary import filtered_counts, print_teleop_summary
+
+    try:
+        with listing_interruptible(input_path):
+            layout, refs, listing_rejects = source.open_input(input_path)
+    except LayoutError as exc:
+        fail(str(exc))
+    if not refs:
+        no_episodes(input_path, "episodes", listing_rejects)
+    try:
+        options = source.make_options(layout, specs, **settings)
+    except (ColumnError, ValueError) as exc:
+        fail(f"{input_path}: {exc}")
+    if layout.kind == "plain":
+        partial = [n for n in layout.schema.names if n not in layout.common and n not in options.columns.used()]
+        if partial:
+            console.print(f"[yellow]note[/]: columns not in every episode file are not passed through: {', '.join(partial)}")
+    if settings["images"] == "jpeg" and options.camera is None:
+        console.print(f"[yellow]note[/]: {input_path} has no camera; writing labels only")
+    selected = select_or_fail(refs, demos, seed, input_path)
+    summary = run_or_fail(source.source_spec(options), selected, refs=refs, listing_rejects=listing_rejects,
+                          input_path=input_path, out_path=out_path, demos=demos, seed=seed, workers=workers,
+                          file_mb=file_mb, overwrite=overwrite, quiet=quiet,
+                          max_worker_mb=max_worker_mb)
+    print_teleop_summary(filtered_counts(out_path), layout.kind, options, console)
+    return summary.exit_code

@@ -1,0 +1,1 @@
+"""Templates -> thought strings (ClevrSkills / teleop thoughts, the LIBERO CoT)."""
