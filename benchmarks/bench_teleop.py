@@ -22,7 +22,7 @@ from rich.console import Console
 from rich.table import Table
 
 from annotate.pipeline import run
-from annotate.sources.teleop import source
+from annotate.sources.teleop import gripper_polarity, source
 from annotate.synth import teleop as synthetic
 
 
@@ -64,19 +64,23 @@ def main() -> None:
         rows_per_episode = None
 
         inproc = Table(title="annotate_episode in-process (read + resample + actions + keyframes + labels)")
-        for col in ("input", "images", "episodes/s", "recorded rows/s", "ratio"):
+        for col in ("input", "images", "episodes/s", "recorded rows/s", "ratio", "gripper inference episodes/s",
+                    "inference / annotate time"):
             inproc.add_column(col, justify="right" if col not in ("input", "images") else "left")
         base = None
         for name, path in layouts.items():
             layout, refs, _ = source.open_input(path)
             images = "jpeg" if layout.cameras else "none"
-            options = source.make_options(layout, {}, images=images, image_size=args.image_size)
+            unresolved = source.make_options(layout, {}, images=images, image_size=args.image_size)
+            infer_s = _best(lambda: gripper_polarity.resolve(unresolved, refs), args.repeat)
+            options, _ = gripper_polarity.resolve(unresolved, refs)
             seconds = _best(lambda: [source.annotate_episode(r, options) for r in refs], args.repeat)
             ep = source.annotate_episode(refs[0], options)
             rows_per_episode = ep.episode["source_rows"]
             rate = len(refs) / seconds
             base = base or rate
-            inproc.add_row(name, images, f"{rate:.1f}", f"{rate * rows_per_episode:,.0f}", f"{rate / base:.2f}")
+            inproc.add_row(name, images, f"{rate:.1f}", f"{rate * rows_per_episode:,.0f}", f"{rate / base:.2f}",
+                           f"{len(refs) / infer_s:.1f}", f"{infer_s / seconds:.2f}")
         console.print(inproc)
 
         pipe = Table(title="whole pipeline (annotate.pipeline.run: stage, assemble shards, meta, manifest)")
@@ -86,7 +90,8 @@ def main() -> None:
         for name in ("lerobot v3.0", "lerobot v3.0 + mp4"):
             layout, refs, _ = source.open_input(layouts[name])
             images = "jpeg" if layout.cameras else "none"
-            spec = source.source_spec(source.make_options(layout, {}, images=images, image_size=args.image_size))
+            spec = source.source_spec(gripper_polarity.resolve(
+                source.make_options(layout, {}, images=images, image_size=args.image_size), refs)[0])
             for workers in (1, 2):
                 out = root / f"out_{name.replace(' ', '_')}_{workers}"
 

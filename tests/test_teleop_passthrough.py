@@ -60,7 +60,7 @@ def test_lerobot_v30_nested_and_variable_columns_pass_through(tmp_path: Path) ->
 
 
 def test_lerobot_v30_episodes_read_the_same_whatever_the_row_groups(tmp_path: Path) -> None:
-    from annotate.sources.teleop import lerobot, source
+    from annotate.sources.teleop import gripper_polarity, lerobot, source
 
     eps = [synthetic.synthesize(90 + i, image_size=None) for i in range(5)]
     results = []
@@ -70,7 +70,7 @@ def test_lerobot_v30_episodes_read_the_same_whatever_the_row_groups(tmp_path: Pa
         table = pq.read_table(path)
         pq.write_table(table, path, row_group_size=rows_per_group or len(table))
         layout, refs, _ = source.open_input(root)
-        options = source.make_options(layout, {}, images="none")
+        options, _ = gripper_polarity.resolve(source.make_options(layout, {}, images="none"), refs)
         hits = lerobot._whole_file.cache_info().hits
         annotated = [source.annotate_episode(r, options) for r in refs]
         if rows_per_group is None:

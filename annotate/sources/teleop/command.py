@@ -62,8 +62,8 @@ def teleop(
     gripper: Annotated[Optional[str], typer.Option(help="Gripper opening, 1 value. Default: gripper / gripper_opening / ...")] = None,
     angles: Annotated[Angles, typer.Option(help="Unit of roll / pitch / yaw columns.")] = Angles.rad,
     quat_order: Annotated[QuatOrder, typer.Option(help="Component order of a 4-value orientation.")] = QuatOrder.xyzw,
-    gripper_open_value: Annotated[float, typer.Option(help="The gripper reading when fully open.")] = 1.0,
-    gripper_closed_value: Annotated[float, typer.Option(help="The gripper reading when fully closed.")] = 0.0,
+    gripper_open_value: Annotated[Optional[float], typer.Option(help="The gripper reading when fully open. Default: inferred from all the episodes (they start open).")] = None,
+    gripper_closed_value: Annotated[Optional[float], typer.Option(help="The gripper reading when fully closed. Default: inferred from all the episodes.")] = None,
     close_at: Annotated[float, typer.Option(help="Hysteresis: closed once the closure (0 open .. 1 closed) reaches this.")] = 0.25,
     open_at: Annotated[float, typer.Option(help="Hysteresis: open again once the closure falls to this.")] = 0.10,
     max_attempts: Annotated[int, typer.Option(help="Reject episodes whose successful grasp comes after more attempts than this.")] = 3,
@@ -103,7 +103,7 @@ def teleop(
         check_number(flag, value, minimum=-math.inf)
     if image_size < 16:
         fail("--image-size must be at least 16")
-    if gripper_open_value == gripper_closed_value:
+    if gripper_open_value is not None and gripper_open_value == gripper_closed_value:
         fail("--gripper-open-value and --gripper-closed-value must differ")
     try:
         settings = dict(
@@ -130,7 +130,7 @@ def teleop(
 def _annotate_one(input_path: Path, out_path: Path, specs: dict[str, str | None], settings: dict, *, demos: int | None,
                   seed: int, workers: int, file_mb: float, overwrite: bool, quiet: bool, max_worker_mb: int) -> int:
     """Annotate one input into one dataset; returns the exit status."""
-    from annotate.sources.teleop import source
+    from annotate.sources.teleop import gripper_polarity, source
     from annotate.sources.teleop.columns import ColumnError
     from annotate.sources.teleop.layout import LayoutError
     from annotate.sources.teleop.summary import filtered_counts, print_teleop_summary
@@ -144,8 +144,12 @@ def _annotate_one(input_path: Path, out_path: Path, specs: dict[str, str | None]
         no_episodes(input_path, "episodes", listing_rejects)
     try:
         options = source.make_options(layout, specs, **settings)
+        with listing_interruptible(input_path):
+            options, gripper_note = gripper_polarity.resolve(options, refs)  # all listed episodes, not the --demos subset
     except (ColumnError, ValueError) as exc:
         fail(f"{input_path}: {exc}")
+    if gripper_note:
+        console.print(gripper_note, markup=False)
     if layout.kind == "plain":
         partial = [n for n in layout.schema.names if n not in layout.common and n not in options.columns.used()]
         if partial:

@@ -106,8 +106,8 @@ class TeleopOptions:
     keyframe_cm: float = 3.0
     angles: str = "rad"  # rad | deg, for roll / pitch / yaw columns
     quat_order: str = "xyzw"  # component order of a 4-value orientation
-    gripper_open_value: float = 1.0
-    gripper_closed_value: float = 0.0
+    gripper_open_value: float | None = None  # None until gripper_polarity.resolve infers it
+    gripper_closed_value: float | None = None
     gripper: GripperThresholds = GripperThresholds()
     still: StillTolerance = StillTolerance()
     max_gap_s: float = 0.5
@@ -304,6 +304,13 @@ def _role(table: pa.Table, file: Path, role: str, picks: tuple[Pick, ...]) -> np
     return values
 
 
+def gripper_readings(ref: EpisodeRef, options: TeleopOptions) -> np.ndarray:
+    """One episode's raw gripper column, read and checked as annotation reads it (for the
+    polarity inference, which must see the same values)."""
+    loaded = _load(ref, options.layout)
+    return _role(loaded.table, loaded.file, "gripper", options.columns.gripper[1])[:, 0]
+
+
 def _poses(loaded: _Loaded, options: TeleopOptions) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(timestamps, positions, roll/pitch/yaw in radians, gripper) of every recorded row."""
     table, file, cols = loaded.table, loaded.file, options.columns
@@ -337,12 +344,14 @@ def _check_gripper_range(grip: np.ndarray, file: Path, options: TeleopOptions) -
     bad = np.flatnonzero((grip < lo - slack) | (grip > hi + slack))
     if bad.size:
         row = int(bad[0])
-        raise EpisodeError(file, f"gripper column {options.columns.gripper[0]}: {bad.size} readings outside the declared range "
-                                 f"[{lo:g}, {hi:g}] (first {grip[row]:g} at row {row}); pass the gripper's real "
-                                 "--gripper-open-value and --gripper-closed-value")
+        raise EpisodeError(file, f"gripper column {options.columns.gripper[0]}: {bad.size} readings outside the gripper range "
+                                 f"[{lo:g}, {hi:g}] (first {grip[row]:g} at row {row}); if the range is wrong, pass the "
+                                 "gripper's real --gripper-open-value and --gripper-closed-value")
 
 
 def annotate_episode(ref: EpisodeRef, options: TeleopOptions) -> AnnotatedEpisode:
+    if options.gripper_open_value is None or options.gripper_closed_value is None:
+        raise ValueError("the gripper range is not resolved; run gripper_polarity.resolve on the options first")
     layout = options.layout
     loaded = _load(ref, layout)
     file = loaded.file

@@ -1,0 +1,169 @@
+"""Which gripper reading means open and which closed, inferred from the recordings themselves.
+
+Why: rigs disagree. An xArm logs 850 open .. 0 closed, many LeRobot sets 0 open .. 1 closed,
+others 1 open .. 0 closed. With the wrong polarity every episode "reads closed for the whole
+episode" and the whole set is rejected, so asking a new user to find two flags first is a trap.
+Demonstrations start with the gripper open and close on the object: per episode, where the first
+readings sit against the extremes the episode reaches says which end is open. One episode can
+start late with the object already held, so the whole dataset votes and a polarity must win by a
+margin; what stays ambiguous is a usage error that names the flags.
+
+The range is robust to sensor spikes: per episode, the 1st / 99th percentile stands for its
+extremes. The open end is the median over the episodes of their open-side extreme (a gripper
+opens to the same reading every time); the closed end is the outermost closed-side extreme (a
+gripper closes to the object's width, and fully only on a failed grasp), so no honest episode
+leaves the range. The inference reads every listed episode, not the --demos subset, so the
+values, and with them the run's fingerprint, are the same for any subset.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING, Callable, Iterable
+
+import numpy as np
+
+from annotate.episode import EpisodeError, EpisodeRef
+
+if TYPE_CHECKING:
+    from annotate.sources.teleop.source import TeleopOptions
+
+START_ROWS = 10  # "the first readings": their median is where the episode starts
+PERCENTILE = 1.0  # per-episode extremes, robust to a few spikes
+START_SIDE = 0.25  # the start must lie in this outer share of the episode's span to vote
+MIN_SPAN = 0.10  # episodes moving less than this share of the median span do not vote
+MARGIN = 2.0  # the winning polarity needs this many times the other's votes
+FLAGS = "--gripper-open-value / --gripper-closed-value"
+
+
+class AmbiguousGripper(ValueError):
+    """The data does not say which reading is open; the message says what was seen and what to pass."""
+
+
+@dataclass(frozen=True)
+class EpisodeGripper:
+    """One episode's gripper summary: where it starts and the extremes it reaches."""
+
+    start: float
+    low: float
+    high: float
+
+    @classmethod
+    def of(cls, readings: np.ndarray) -> "EpisodeGripper":
+        g = np.asarray(readings, dtype=np.float64)
+        low, high = np.percentile(g, [PERCENTILE, 100.0 - PERCENTILE])
+        return cls(float(np.median(g[:START_ROWS])), float(low), float(high))
+
+    @property
+    def span(self) -> float:
+        return self.high - self.low
+
+
+@dataclass(frozen=True)
+class GripperRange:
+    open_value: float
+    closed_value: float
+    episodes: int  # episodes read
+    agree: int  # episodes that start at the open end
+    disagree: int  # episodes that start at the closed end
+    undecided: int  # episodes that barely move or start mid-range
+
+
+def _vote(ep: EpisodeGripper, min_span: float) -> int:
+    """+1: starts at the high end (high = open); -1: starts at the low end; 0: no vote."""
+    if ep.span <= 0 or ep.span < min_span:
+        return 0
+    if ep.high - ep.start <= START_SIDE * ep.span:
+        return 1
+    if ep.start - ep.low <= START_SIDE * ep.span:
+        return -1
+    return 0
+
+
+def _tidy(value: float) -> float:
+    """Four significant digits: readable in the summary and in the metadata, and far inside the
+    5% slack the range check allows."""
+    return float(f"{value:.4g}")
+
+
+def infer_range(episodes: list[EpisodeGripper], open_value: float | None = None,
+                closed_value: float | None = None) -> GripperRange:
+    """The open / closed readings the episodes imply; a given value replaces its end.
+    AmbiguousGripper when no polarity wins by MARGIN."""
+    if not episodes:
+        raise AmbiguousGripper(f"no episode could be read to infer the gripper's open and closed readings; pass {FLAGS}")
+    spans = [e.span for e in episodes if e.span > 0]
+    min_span = MIN_SPAN * float(np.median(spans)) if spans else 0.0
+    votes = [_vote(e, min_span) for e in episodes]
+    high_open, low_open = votes.count(1), votes.count(-1)
+    undecided = votes.count(0)
+    if high_open >= max(1.0, MARGIN * low_open):
+        sign = 1
+    elif low_open >= max(1.0, MARGIN * high_open):
+        sign = -1
+    else:
+        raise AmbiguousGripper(
+            f"cannot tell which gripper reading is open from {len(episodes)} episodes: {high_open} start at their highest "
+            f"reading, {low_open} at their lowest, {undecided} undecided (barely moving or starting mid-range); "
+            f"pass {FLAGS} (the readings when fully open and fully closed)")
+    winners = [e for e, v in zip(episodes, votes) if v == sign]
+    if sign == 1:
+        inferred_open = float(np.median([e.high for e in winners]))
+        inferred_closed = min(e.low for e in winners)
+    else:
+        inferred_open = float(np.median([e.low for e in winners]))
+        inferred_closed = max(e.high for e in winners)
+    o = _tidy(inferred_open) if open_value is None else open_value
+    c = _tidy(inferred_closed) if closed_value is None else closed_value
+    if (o - c) * sign <= 0:
+        given = "--gripper-open-value" if open_value is not None else "--gripper-closed-value"
+        raise AmbiguousGripper(
+            f"{given} {open_value if open_value is not None else closed_value:g} contradicts the data "
+            f"(inferred {_tidy(inferred_open):g} = open, {_tidy(inferred_closed):g} = closed); pass both of {FLAGS}")
+    return GripperRange(o, c, len(episodes), len(winners), low_open if sign == 1 else high_open, undecided)
+
+
+def describe(found: GripperRange, column: str) -> str:
+    """The line the command prints, so a user sees (and can override) what was assumed."""
+    others = []
+    if found.disagree:
+        others.append(f"{found.disagree} start closed")
+    if found.undecided:
+        others.append(f"{found.undecided} undecided")
+    tail = f"; {', '.join(others)}" if others else ""
+    return (f"gripper: inferred {found.open_value:g} = open, {found.closed_value:g} = closed from {found.episodes} episodes "
+            f"({found.agree} start open{tail}; gripper column {column}); override with {FLAGS}")
+
+
+def summarise(refs: Iterable[EpisodeRef], read: Callable[[EpisodeRef], np.ndarray]) -> tuple[list[EpisodeGripper], int]:
+    """Each readable episode's summary, and how many could not be read (they are rejected with
+    their reason when annotated, so here they only do not vote)."""
+    found, unread = [], 0
+    for ref in refs:
+        try:
+            readings = read(ref)
+        except EpisodeError:
+            unread += 1
+            continue
+        if len(readings):
+            found.append(EpisodeGripper.of(readings))
+    return found, unread
+
+
+def resolve(options: "TeleopOptions", refs: list[EpisodeRef]) -> tuple["TeleopOptions", str | None]:
+    """Options with both gripper values set, and the line to print when any was inferred.
+    Both flags given: nothing is read."""
+    from annotate.sources.teleop.source import gripper_readings
+
+    if options.gripper_open_value is not None and options.gripper_closed_value is not None:
+        return options, None
+    episodes, unread = summarise(refs, lambda ref: gripper_readings(ref, options))
+    if not episodes and unread:
+        # Every episode is unreadable and will be rejected with its own reason; no value matters.
+        o = options.gripper_open_value
+        c = options.gripper_closed_value
+        o = o if o is not None else (c + 1.0 if c is not None else 1.0)
+        return replace(options, gripper_open_value=o, gripper_closed_value=c if c is not None else o - 1.0), None
+    found = infer_range(episodes, options.gripper_open_value, options.gripper_closed_value)
+    return (replace(options, gripper_open_value=found.open_value, gripper_closed_value=found.closed_value),
+            describe(found, options.columns.gripper[0]))
