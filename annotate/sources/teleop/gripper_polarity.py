@@ -9,8 +9,8 @@ start late with the object already held, so the whole dataset votes and a polari
 margin; what stays ambiguous is a usage error that names the flags.
 
 The range is robust to sensor spikes: per episode, the 1st / 99th percentile stands for its
-extremes. The open end is the median over the episodes of their open-side extreme (a gripper
-opens to the same reading every time); the closed end is the outermost closed-side extreme (a
+extremes. The open end is the median over the episodes of the level they rest at near their open
+extreme (a gripper opens to the same reading every time); the closed end is the outermost closed-side extreme (a
 gripper closes to the object's width, and fully only on a failed grasp), so no honest episode
 leaves the range. The inference reads every listed episode, not the --demos subset, so the
 values, and with them the run's fingerprint, are the same for any subset.
@@ -32,6 +32,7 @@ START_ROWS = 10  # "the first readings": their median is where the episode start
 PERCENTILE = 1.0  # per-episode extremes, robust to a few spikes
 START_SIDE = 0.25  # the start must lie in this outer share of the episode's span to vote
 MIN_SPAN = 0.10  # episodes moving less than this share of the median span do not vote
+PLATEAU = 0.10  # readings this share of the span from an extreme rest at that end
 MARGIN = 2.0  # the winning polarity needs this many times the other's votes
 FLAGS = "--gripper-open-value / --gripper-closed-value"
 
@@ -47,12 +48,17 @@ class EpisodeGripper:
     start: float
     low: float
     high: float
+    low_level: float  # the median reading near each extreme: the plateau a gripper rests at
+    high_level: float
 
     @classmethod
     def of(cls, readings: np.ndarray) -> "EpisodeGripper":
         g = np.asarray(readings, dtype=np.float64)
-        low, high = np.percentile(g, [PERCENTILE, 100.0 - PERCENTILE])
-        return cls(float(np.median(g[:START_ROWS])), float(low), float(high))
+        low, high = (float(v) for v in np.percentile(g, [PERCENTILE, 100.0 - PERCENTILE]))
+        band = PLATEAU * (high - low)
+        low_level = float(np.median(g[g <= low + band])) if (g <= low + band).any() else low
+        high_level = float(np.median(g[g >= high - band])) if (g >= high - band).any() else high
+        return cls(float(np.median(g[:START_ROWS])), low, high, low_level, high_level)
 
     @property
     def span(self) -> float:
@@ -80,10 +86,14 @@ def _vote(ep: EpisodeGripper, min_span: float) -> int:
     return 0
 
 
-def _tidy(value: float) -> float:
-    """Four significant digits: readable in the summary and in the metadata, and far inside the
-    5% slack the range check allows."""
-    return float(f"{value:.4g}")
+def _tidy(value: float, span: float) -> float:
+    """Rounded to the decimal step nearest 1% of the span (0.01 for a 0..1 gripper, 10 for
+    0..850; at most 3.2% of it, so the rounding stays inside the 5% slack the range check
+    allows): readable in the summary and in the metadata."""
+    if span <= 0:
+        return float(f"{value:.4g}")
+    step = 10.0 ** np.round(np.log10(span / 100.0))
+    return float(f"{round(value / step) * step:.12g}") + 0.0  # + 0.0: no "-0"
 
 
 def infer_range(episodes: list[EpisodeGripper], open_value: float | None = None,
@@ -108,18 +118,20 @@ def infer_range(episodes: list[EpisodeGripper], open_value: float | None = None,
             f"pass {FLAGS} (the readings when fully open and fully closed)")
     winners = [e for e, v in zip(episodes, votes) if v == sign]
     if sign == 1:
-        inferred_open = float(np.median([e.high for e in winners]))
+        inferred_open = float(np.median([e.high_level for e in winners]))
         inferred_closed = min(e.low for e in winners)
     else:
-        inferred_open = float(np.median([e.low for e in winners]))
+        inferred_open = float(np.median([e.low_level for e in winners]))
         inferred_closed = max(e.high for e in winners)
-    o = _tidy(inferred_open) if open_value is None else open_value
-    c = _tidy(inferred_closed) if closed_value is None else closed_value
+    span = abs(inferred_open - inferred_closed)
+    inferred_open, inferred_closed = _tidy(inferred_open, span), _tidy(inferred_closed, span)
+    o = inferred_open if open_value is None else open_value
+    c = inferred_closed if closed_value is None else closed_value
     if (o - c) * sign <= 0:
         given = "--gripper-open-value" if open_value is not None else "--gripper-closed-value"
         raise AmbiguousGripper(
             f"{given} {open_value if open_value is not None else closed_value:g} contradicts the data "
-            f"(inferred {_tidy(inferred_open):g} = open, {_tidy(inferred_closed):g} = closed); pass both of {FLAGS}")
+            f"(inferred {inferred_open:g} = open, {inferred_closed:g} = closed); pass both of {FLAGS}")
     return GripperRange(o, c, len(episodes), len(winners), low_open if sign == 1 else high_open, undecided)
 
 
