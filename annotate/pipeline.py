@@ -278,7 +278,7 @@ def _run_locked(spec: SourceSpec, selected: list[EpisodeRef], out: Path, keys: l
         ok = [sidecars[k] for k in keys if sidecars[k]["status"] == "ok"]
         frames = sum(s["length"] for s in ok)
         elapsed = time.perf_counter() - start
-        done_now = len(pending)
+        done_now = sum(1 for r in pending if sidecars[r.key]["status"] == "ok")  # written, not attempted
         manifest = {
             "tool": "hyt-annotate",
             "tool_version": __version__,
@@ -297,8 +297,9 @@ def _run_locked(spec: SourceSpec, selected: list[EpisodeRef], out: Path, keys: l
             "source_fingerprints": {s["key"]: s["source_fingerprint"] for s in ok},
             "run": {"workers": workers, "started": staging.run().get("started"), "finished": _now(),
                     "resumed_episodes": resumed, "annotated_this_run": done_now,
+                    "rejected_this_run": len(pending) - done_now,
                     "elapsed_s": round(elapsed, 3),
-                    "episodes_per_s": round(done_now / elapsed, 3) if elapsed > 0 else None},
+                    "episodes_per_s": round(len(pending) / elapsed, 3) if elapsed > 0 else None},
         }
         dataset_spec = DatasetSpec(spec.name, spec.fps, spec.robot_type, schema, spec.feature_names,
                                    spec.image_size if spec.with_images else None, file_mb, spec.image_shapes)

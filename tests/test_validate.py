@@ -75,3 +75,36 @@ def test_incomplete_run_is_reported(good, tmp_path):
     (d / ".staging").mkdir()
     text = "\n".join(validate_dataset(d))
     assert "unfinished" in text and "manifest.json: missing" in text
+
+
+def test_a_dataset_with_no_episodes_is_not_valid(tmp_path, runner):
+    """Every episode rejected (here: a teleop set given the wrong gripper polarity) still leaves a
+    dataset; validate says it holds nothing, and the manifest says nothing was written."""
+    from annotate.resources import resource_dir
+
+    out = tmp_path / "empty"
+    res = invoke(runner, "teleop", "--input", resource_dir("data_samples") / "teleop" / "plain", "--out", out,
+                 "--images", "none", "--workers", "1", "--quiet", "--gripper-open-value", "0", "--gripper-closed-value", "1")
+    assert res.exit_code == 3, res.output
+    run = json.loads((out / "meta/manifest.json").read_text())["run"]
+    assert (run["annotated_this_run"], run["rejected_this_run"]) == (0, 3)
+    res = invoke(runner, "validate", out)
+    assert res.exit_code == 1 and "no episodes" in " ".join(res.output.split())
+    assert validate_dataset(out) == [f"{out}: no episodes (the run rejected 3: see 'rejects' in {out}/meta/manifest.json); "
+                                     "fix the input or its options and re-annotate with --overwrite"]
+
+
+def test_annotated_this_run_counts_what_was_written(good):
+    run = json.loads((good / "meta/manifest.json").read_text())["run"]
+    counts = json.loads((good / "meta/manifest.json").read_text())["counts"]
+    assert run["annotated_this_run"] == counts["annotated"] > 0 and run["rejected_this_run"] == counts["rejected"]
+
+
+@pytest.mark.parametrize("what", ["does not exist", "is not a folder"])
+def test_a_path_that_is_no_folder_is_a_usage_error(tmp_path, runner, what):
+    path = tmp_path / "runs" / "cs3000"
+    if what == "is not a folder":
+        path.parent.mkdir()
+        path.write_text("")
+    res = invoke(runner, "validate", path)
+    assert res.exit_code == 2 and f"{path} {what}" in " ".join(res.output.split())

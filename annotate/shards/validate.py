@@ -182,6 +182,12 @@ def validate_dataset(root: str | Path) -> list[str]:
         missing = [n for n in described if not n.startswith("hyt/") and n not in episodes_meta[0]]
         if missing:
             problems.add("episodes", f"meta/episodes: columns {sorted(missing)} are missing")
+    if total_episodes == 0 and not problems.counts.get("parquet"):
+        # A run whose every episode was rejected still writes a dataset; nothing can train on it.
+        rejected = (manifest or {}).get("rejects")
+        why = (f" (the run rejected {len(rejected)}: see 'rejects' in {root / 'meta/manifest.json'})"
+               if isinstance(rejected, list) and rejected else "")
+        problems.add("empty", f"{root}: no episodes{why}; fix the input or its options and re-annotate with --overwrite")
     if episodes_meta is not None and len(episodes_meta) != total_episodes:
         problems.add("totals", f"meta/episodes: {len(episodes_meta)} rows, the data has {total_episodes} episodes")
     if manifest is not None:
