@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import pytest
@@ -71,3 +72,26 @@ def test_cli_options_plug_into_a_typer_command(tmp_path: Path) -> None:
     assert result.exit_code == 0, result.output
     assert seen["llm"] == "gemma-2-9b" and seen["llm_concurrency"] == 32 and seen["llm_cache"] == tmp_path
     assert CliRunner().invoke(app, ["--llm-concurrency", "0"]).exit_code == 2
+
+
+def test_missing_weights_name_todays_download_and_gemmas_licence_step(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A new user with no weights reads the `hf` command the installed huggingface_hub ships, and,
+    for Gemma, that the licence must be accepted and a token logged in before the download."""
+    import shutil
+
+    from huggingface_hub import constants
+
+    from annotate.plan.llm.models import locate_weights
+
+    monkeypatch.setattr(constants, "HF_HUB_CACHE", str(tmp_path / "empty-hub"))
+    assert shutil.which("hf", path=str(Path(sys.executable).parent)), "huggingface_hub no longer installs `hf`"
+    with pytest.raises(LLMSetupError) as err:
+        locate_weights("google/gemma-2-9b-it")
+    message = str(err.value)
+    gated = message.index("google/gemma-2-9b-it is a gated model")
+    assert gated < message.index("https://huggingface.co/google/gemma-2-9b-it") < message.index("`hf auth login`") \
+        < message.index("`hf download google/gemma-2-9b-it`")
+    assert "`huggingface-cli download" not in message
+    with pytest.raises(LLMSetupError) as err:
+        locate_weights("Qwen/Qwen2.5-7B-Instruct")
+    assert "`hf download Qwen/Qwen2.5-7B-Instruct`" in str(err.value) and "gated" not in str(err.value)

@@ -180,7 +180,8 @@ def test_missing_weights_fail_at_start_with_what_was_searched(tmp_path: Path, mo
     message = str(err.value)
     assert "no local weights for google/gemma-2-9b-it" in message
     assert str(tmp_path / "empty-hub") in message
-    assert "huggingface-cli download google/gemma-2-9b-it" in message and "--llm-url" in message
+    assert "`hf download google/gemma-2-9b-it`" in message and "--llm-url" in message
+    assert "`huggingface-cli download" not in message
     (tmp_path / "no-weights").mkdir()
     (tmp_path / "no-weights" / "config.json").write_text("{}")
     with pytest.raises(LLMSetupError, match="no weight files"):

@@ -2,7 +2,8 @@
 
 Annotation runs offline: weights are looked up in a local folder or in the Hugging Face cache
 (`HF_HUB_CACHE` / `HF_HOME`) with network look-ups disabled, and a miss is reported once, at
-start, with every place that was searched and the commands that would provide the weights.
+start, with every place that was searched and the commands that would provide the weights
+(`hf download`, and for a gated model such as Gemma the licence and login steps before it).
 """
 
 from __future__ import annotations
@@ -74,8 +75,24 @@ def locate_weights(model: str) -> Path:
             pass
     raise LLMSetupError(
         f"no local weights for {model}: looked for a folder {as_path} and for a snapshot of {model} in the "
-        f"Hugging Face cache {cache} (downloads are off during annotation). Provide them with "
-        f"`huggingface-cli download {model}` on a machine with network (then copy {cache} here or set HF_HOME), "
+        f"Hugging Face cache {cache} (downloads are off during annotation). Provide them on a machine with "
+        f"network: {download_steps(model)} (then copy {cache} here or set HF_HOME); "
         f"or pass --llm /path/to/{model.split('/')[-1]} (a folder with config.json and *.safetensors), "
         f"or serve the model (e.g. `vllm serve {model}`) and pass --llm-url http://127.0.0.1:8000/v1"
     )
+
+
+# Model families whose weights the Hub serves only to logged-in users who accepted the licence.
+GATED_PREFIXES = ("google/gemma",)
+
+
+def download_steps(model: str) -> str:
+    """How to fetch `model` with today's tools: huggingface_hub's `hf` command (it no longer
+    ships `huggingface-cli`), after the licence and login steps a gated model needs, since
+    without them the download fails with a 401 / 403 that does not say why."""
+    download = f"`hf download {model}` (huggingface_hub's `hf` command; `huggingface-cli` is no longer shipped)"
+    if not model.lower().startswith(GATED_PREFIXES):
+        return download
+    return (f"{model} is a gated model, so first accept its licence at https://huggingface.co/{model} while logged "
+            "in on the website, create a read token at https://huggingface.co/settings/tokens and run "
+            f"`hf auth login` with it (or set HF_TOKEN), then {download}")
