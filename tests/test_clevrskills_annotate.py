@@ -186,7 +186,9 @@ def test_bundled_samples_are_the_default_input(tmp_path, runner, monkeypatch):
     assert res.exit_code == 0, res.output
     out = tmp_path / "annotations" / "clevrskills"
     assert validate_dataset(out) == []
-    assert json.loads((out / "meta/info.json").read_text())["total_episodes"] >= 6
+    info = json.loads((out / "meta/info.json").read_text())
+    assert info["total_episodes"] >= 6
+    assert info["robot_type"] == "hyt_panda_stick"  # made by `annotate clevrskills generate`, not on an xArm
 
 
 def test_object_columns_are_libero_s_lerobot_form(tmp_path, runner):
@@ -242,3 +244,29 @@ def test_object_columns_are_libero_s_lerobot_form(tmp_path, runner):
     assert {"object_in_scene", "object_positions"} <= set(names)
     assert not {"visible_objects_json", "object_boxes", "object_visible"} & set(names)
     np.testing.assert_array_equal(np.stack(_frames(plain)["object_positions"].map(np.stack)), positions)
+
+
+def test_robot_type_names_the_robot_the_demos_were_made_with(clevr_input, tmp_path, runner):
+    """ClevrSkills-layout demos without a generator marker are ClevrSkills' xArm; a mix with
+    generated Panda demos names both; a marker that is no identifier is ignored."""
+    from annotate.resources import resource_dir
+
+    runs = iter(range(100))
+
+    def robot_type(src: Path) -> str:
+        out = tmp_path / f"out_{next(runs)}"
+        res = invoke(runner, "clevrskills", "--input", src, "--out", out, "--images", "none", "--workers", "1", "--quiet")
+        assert res.exit_code == 0, res.output
+        return json.loads((out / "meta/info.json").read_text())["robot_type"]
+
+    assert robot_type(clevr_input) == "xarm6_vacuum"
+    mixed = tmp_path / "mixed"
+    shutil.copytree(clevr_input, mixed / "real")
+    generated = next(resource_dir("data_samples").glob("clevrskills/*/traj_*"))
+    shutil.copytree(generated, mixed / generated.parent.name / generated.name)
+    assert robot_type(mixed) == "hyt_panda_stick,xarm6_vacuum"
+    forged = next((mixed / generated.parent.name).glob("traj_*")) / "ep_info.json"
+    ep_info = json.loads(forged.read_text())
+    ep_info["generator"]["robot"] = "panda; rm -rf /"
+    forged.write_text(json.dumps(ep_info))
+    assert robot_type(mixed) == "xarm6_vacuum"

@@ -70,7 +70,10 @@ def clevrskills(
         objects = dataset_objects(selected)
     except ValueError as exc:
         fail(str(exc))
-    options = source.ClevrSkillsOptions(images=images.value, image_size=image_size, thresholds=thresholds, objects=objects)
+    from annotate.sources.clevrskills.robot import robot_type
+
+    options = source.ClevrSkillsOptions(images=images.value, image_size=image_size, thresholds=thresholds, objects=objects,
+                                        robot_type=robot_type(selected))
     summary = run_or_fail(source.source_spec(options), selected, refs=refs, listing_rejects=listing_rejects,
                           input_path=input_path, out_path=out_path, demos=demos, seed=seed, workers=workers,
                           file_mb=file_mb, overwrite=overwrite, quiet=quiet,

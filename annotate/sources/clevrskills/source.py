@@ -21,6 +21,7 @@ from annotate.labels.motion import MotionThresholds
 from annotate.labels.objects import feature_names as object_feature_names
 from annotate.formats import clevrskills as native
 from annotate.sources.clevrskills.objects import object_columns, video_size
+from annotate.sources.clevrskills.robot import CLEVRSKILLS_ROBOT
 from annotate.sources.clevrskills.oracle import oracle_segments, resolve_placeholders
 from annotate.thoughts.templates import render, step_labels, task_prompt
 from annotate.video import decode_frames, jpeg_bytes
@@ -30,7 +31,6 @@ if TYPE_CHECKING:
 
 NAME = "clevrskills"
 FPS = 20
-ROBOT_TYPE = "xarm6_vacuum"
 STATE_NAMES = ["x", "y", "z", "qw", "qx", "qy", "qz", "vacuum_on", "vacuum_grasping"]
 ACTION_NAMES = ["dx", "dy", "dz", "drx", "dry", "drz", "vacuum"]
 EPISODE_FIELDS = ["source_key", "task_group", "num_objects", "success", "num_subtasks", "source_fingerprint", "prompt"]
@@ -51,6 +51,8 @@ class ClevrSkillsOptions:
     thresholds: MotionThresholds = MotionThresholds()
     # The dataset's object list (objects.dataset_objects): the slots of object_positions / object_boxes.
     objects: tuple[str, ...] = ()
+    # Who made the demos (robot.robot_type of the selection); read from the input, so not an option.
+    robot_type: str = CLEVRSKILLS_ROBOT
 
     def as_dict(self) -> dict[str, Any]:
         return {"images": self.images, "image_size": self.image_size,
@@ -185,7 +187,7 @@ def source_spec(options: ClevrSkillsOptions) -> "SourceSpec":
 
     with_images = options.images == "jpeg"
     return SourceSpec(
-        name=NAME, fps=FPS, robot_type=ROBOT_TYPE,
+        name=NAME, fps=FPS, robot_type=options.robot_type,
         dims={"state_dim": len(STATE_NAMES), "action_dim": len(ACTION_NAMES), "num_objects": len(options.objects)},
         feature_names={"observation.state": STATE_NAMES, "action": ACTION_NAMES, "motion": ["dx", "dy", "dz"],
                        **object_feature_names(options.objects, with_boxes=with_images)},
