@@ -101,7 +101,7 @@ def test_sample_labels_match_the_simulator_truth(sample_episode):
     again = source.annotate_episode(ref, options)
     assert cached_scenes() == 1  # the second episode of the task reused the scene
     assert list(again.columns["thought"]) == list(c["thought"])  # replay is deterministic
-    assert again.columns["object_positions"] == c["object_positions"]  # the stepped last state too
+    assert np.array_equal(again.columns["object_positions"], c["object_positions"])  # the stepped last state too
 
 
 def _copy(src: Path, dst: Path, edit=None) -> Path:

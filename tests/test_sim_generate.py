@@ -18,7 +18,6 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from annotate.safe_pickle import loads_restricted
 from annotate.sim.maniskill.tasks import area_points, sample_plan
 from annotate.formats import clevrskills as native
 from annotate.sources.clevrskills import source
@@ -113,10 +112,10 @@ def test_trace_has_clevrskills_solver_states(next_to: tuple[Any, Path]) -> None:
     assert seen[:4] == ["Move3dSolver", "PickSolver", "Move3dSolver", "PlaceSolver"] or seen[:3] == ["PickSolver", "Move3dSolver", "PlaceSolver"]
     first_move = next(lv[-1] for lv in trace if lv[-1]["solver_class"] == "Move3dSolver")
     assert first_move["target_pose_name"].startswith("{obj:") and first_move["vacuum"] is False
-    with open(folder / "action_labels.npy", "rb") as fh:  # an object array: a pickle, read through the allow-list
-        version = np.lib.format.read_magic(fh)
-        (np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0)(fh)
-        labels = loads_restricted(fh.read(), "action_labels.npy").item()
+    # ClevrSkills pickles this dict with np.save. The annotate reader never opens it, and the
+    # restricted unpickler refuses object arrays; this file was written by our generator a moment
+    # ago in this test, so plain np.load is safe here.
+    labels = np.load(folder / "action_labels.npy", allow_pickle=True).item()
     assert sorted(labels) == list(range(1, out.steps + 1))
     assert all(set(v) == {"mid_act_label", "low_act_label"} for v in labels.values())
 
