@@ -16,6 +16,7 @@ from typing import Annotated
 import typer
 
 from annotate import __version__
+from annotate.commands.help import epilog
 from annotate.commands.clevrskills_generate import EPILOG as GENERATE_EPILOG, generate
 from annotate.sources.clevrskills.command import clevrskills_app
 from annotate.sources.teleop.command import teleop_app
@@ -29,20 +30,19 @@ app = typer.Typer(
     name="annotate",
     help="Offline chain-of-thought annotation of robot demonstrations for Hybrid Training (HyT).",
     no_args_is_help=True,
-    rich_markup_mode="rich",
+    rich_markup_mode=None,
     context_settings={"help_option_names": ["-h", "--help"]},
-    epilog=(
-        "Examples:\n\n"
-        "  annotate clevrskills                       # the bundled samples -> ./annotations/clevrskills\n\n"
-        "  annotate clevrskills --input /data/clevrskills --demos 3000 --out runs/cs3000 --workers 8\n\n"
-        "  annotate clevrskills generate --composition hyt --demos 1000 --out demos/\n\n"
-        "  annotate libero --input /data/libero_10 --llm gemma-2-9b --out runs/long\n\n"
-        "  annotate teleop --input /data/xarm_teleop --keyframe-cm 3 --out runs/teleop\n\n"
-        "  annotate validate runs/cs3000\n\n"
-        "  annotate view runs/cs3000 --episode 12\n\n"
-        "  annotate report runs/cs3000                # -> runs/cs3000.report.html\n\n"
-        "  annotate hyt preview runs/cs3000 -n 8\n\n"
-        "Exit status: 0 all annotated / valid, 3 some episodes rejected, 2 usage error, 1 invalid dataset."
+    epilog=epilog(
+        ["annotate clevrskills  # the bundled samples -> ./annotations/clevrskills",
+         "annotate clevrskills --input /data/clevrskills --demos 3000 --out runs/cs3000 --workers 8",
+         "annotate clevrskills generate --composition hyt --demos 3000 --out demos/",
+         "annotate libero --input /data/libero_10 --llm gemma-2-9b --out runs/long",
+         "annotate teleop --input /data/xarm_teleop --keyframe-cm 3 --out runs/teleop",
+         "annotate validate runs/cs3000",
+         "annotate view runs/cs3000 --episode 12",
+         "annotate report runs/cs3000  # -> runs/cs3000.report.html",
+         "annotate hyt preview runs/cs3000 -n 8"],
+        "Exit status: 0 all annotated / valid, 3 some episodes rejected, 2 usage error, 1 invalid dataset.",
     ),
 )
 clevrskills_app.command("generate", epilog=GENERATE_EPILOG)(generate)
@@ -50,7 +50,7 @@ app.add_typer(clevrskills_app, name="clevrskills")
 app.add_typer(teleop_app, name="teleop")
 app.add_typer(hyt_app, name="hyt")
 app.add_typer(libero_app, name="libero")
-app.command(epilog="Example:\n\n  annotate validate runs/cs3000")(validate)
+app.command(epilog=epilog(["annotate validate runs/cs3000  # exit 0: valid; 1: every problem listed"]))(validate)
 app.command(epilog=VIEW_EPILOG)(view)
 app.command(epilog=REPORT_EPILOG)(report)
 

@@ -77,10 +77,11 @@ def test_next_to_target_is_inside_the_area_and_not_solved_at_start(seed: int) ->
 
 
 def test_hyt_composition_matches_the_paper() -> None:
-    cells = hyt_composition(1000)
+    cells = hyt_composition(3000)  # --demos is the total, as annotate's: 1000 per task group
     assert [(c.group, c.num_objects, c.demos) for c in cells] == [
         (g, n, d) for g in GROUPS for n, d in ((2, 250), (3, 500), (4, 250))]
-    assert sum(c.demos for c in hyt_composition(7)) == 21
+    assert sum(c.demos for c in hyt_composition(7)) == 7
+    assert [sum(c.demos for c in hyt_composition(7) if c.group == g) for g in GROUPS] == [3, 2, 2]
 
 
 def test_cell_keeps_the_first_successes_in_seed_order() -> None:
@@ -153,4 +154,4 @@ def test_cli_usage_errors_exit_2(tmp_path: Path) -> None:
     assert zero.exit_code == 2 and "--demos" in zero.output
     assert not (tmp_path / "o").exists()
     helped = runner.invoke(app, ["clevrskills", "generate", "--help"], terminal_width=200)
-    assert helped.exit_code == 0 and "--composition hyt --demos 1000" in helped.output
+    assert helped.exit_code == 0 and "--composition hyt --demos 3000" in helped.output

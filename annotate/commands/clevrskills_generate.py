@@ -10,7 +10,8 @@ from typing import Annotated, Optional
 
 import typer
 
-from annotate.commands.common import console, default_workers, fail
+from annotate.commands.common import Images, Overwrite, Quiet, console, default_workers, fail
+from annotate.commands.help import epilog
 
 
 class Task(str, Enum):
@@ -23,19 +24,17 @@ class Composition(str, Enum):
     hyt = "hyt"
 
 
-EPILOG = (
-    "Examples:\n\n"
-    "  annotate clevrskills generate --task place-on-top --objects 3 --demos 100 --out demos/ --workers 2\n\n"
-    "  annotate clevrskills generate --composition hyt --demos 1000 --out demos/   # per task group 250/500/250 with 2/3/4 objects\n\n"
-    "  annotate clevrskills generate --task stack-tower --objects 4 --demos 20 --no-images --out demos_state/\n\n"
-    "  annotate clevrskills --input demos/ --demos 300                       # then annotate them\n\n"
-    "Demos land in OUT/<task folder>/traj_<seed>/ in ClevrSkills' own layout (e.g. place_on_top_3obj/traj_7).\n"
-    "Seeds --seed, --seed+1, ... are tried per task and object count; the first --demos that succeed in the\n"
-    "simulator are kept, failed seeds are counted and never written, so the same command gives the same demos\n"
-    "for any --workers. Each task folder records its seeds and failures in generate.json; rerunning an\n"
-    "interrupted command keeps what it finished; other commands may add other tasks to the same --out.\n"
-    "Runs offline on the CPU"
-    "(software Vulkan, see scripts/setup.sh) or on a GPU."
+EPILOG = epilog(
+    ["annotate clevrskills generate --task place-on-top --objects 3 --demos 100 --out demos/ --workers 2",
+     "annotate clevrskills generate --composition hyt --demos 3000 --out demos/  # 1000 per task group, 250/500/250 with 2/3/4 objects",
+     "annotate clevrskills generate --task stack-tower --objects 4 --demos 20 --images none --out demos_state/  # state only",
+     "annotate clevrskills --input demos/ --demos 300  # then annotate them"],
+    "Demos land in OUT/<task folder>/traj_<seed>/ in ClevrSkills' own layout (e.g. place_on_top_3obj/traj_7). "
+    "Seeds --seed, --seed+1, ... are tried per task and object count; the first --demos that succeed in the "
+    "simulator are kept, failed seeds are counted and never written, so the same command gives the same demos "
+    "for any --workers. Each task folder records its seeds and failures in generate.json; rerunning an "
+    "interrupted command keeps what it finished; other commands may add other tasks to the same --out. "
+    "Runs offline on the CPU (software Vulkan, see scripts/setup.sh) or on a GPU.",
 )
 
 
@@ -44,15 +43,16 @@ def generate(
     task: Annotated[Optional[Task], typer.Option(help="One task group (with --objects). Either this or --composition.")] = None,
     objects: Annotated[Optional[int], typer.Option(help="Objects in the scene for --task (2-4 as in HyT; up to 8). Default: 3.")] = None,
     composition: Annotated[Optional[Composition], typer.Option(help="hyt: all three task groups, --demos each, split 25% / 50% / 25% over 2 / 3 / 4 objects.")] = None,
-    demos: Annotated[int, typer.Option(help="Successful demos wanted: for --task in total, for --composition per task group.")] = 10,
+    demos: Annotated[int, typer.Option(help="Successful demos wanted in total (as annotate's --demos); --composition splits them equally over the task groups.")] = 10,
     seed: Annotated[int, typer.Option(help="First episode seed; episode i of a task and object count uses seed + i.")] = 0,
     workers: Annotated[int, typer.Option(help="Simulator processes (the demos are identical for any number).")] = default_workers(),
-    images: Annotated[bool, typer.Option("--images/--no-images", help="Render base and hand camera rgb.mp4; --no-images records state only (much faster).")] = True,
+    images: Annotated[Images, typer.Option(help="jpeg: render base and hand camera rgb.mp4 (annotate stores its frames as JPEG); none: state only (much faster; annotate with --images none).")] = Images.jpeg,
     image_size: Annotated[int, typer.Option(help="Camera resolution, pixels (ClevrSkills: 256).")] = 256,
     start_held: Annotated[bool, typer.Option(help="The first object to move starts in the suction cup ('Place ...'; the oracle skips moving to it and picking it).")] = False,
     max_steps: Annotated[Optional[int], typer.Option(help="Give up on an episode after this many control steps (default: 60 + 160 per pick-and-place).")] = None,
-    overwrite: Annotated[bool, typer.Option(help="Regenerate the task folders this command writes, deleting the demos generated there before (other folders are left alone).")] = False,
-    quiet: Annotated[bool, typer.Option(help="No progress bar.")] = False,
+    overwrite: Annotated[bool, typer.Option("--overwrite/--no-overwrite", help="Regenerate the task folders this command writes, deleting the demos generated there before (other folders are left alone).")] = False,
+    quiet: Quiet = False,
+    no_images: Annotated[bool, typer.Option("--no-images", hidden=True, help="Old spelling of --images none.")] = False,
 ) -> None:
     """Generate ClevrSkills-style demos (oracle traces, suction, success checked in physics) on ManiSkill3."""
     from annotate.sim.generate import Cell, GenerateOptions, GenerateUsageError, hyt_composition, run_generate
@@ -70,10 +70,13 @@ def generate(
         fail("--image-size must be at least 16")
     if workers < 1:
         fail("--workers must be at least 1")
+    with_images = images is Images.jpeg and not no_images
+    if composition is not None and demos < 3:
+        fail(f"--demos {demos} with --composition hyt: give at least 3, one per task group (--demos is the total)")
     cells = hyt_composition(demos) if composition is not None else [Cell(task.value, objects, demos)]  # type: ignore[union-attr]
     if max_steps is not None and max_steps < 1:
         fail("--max-steps must be at least 1")
-    options = GenerateOptions(seed=seed, images=images, image_size=image_size, start_held=start_held, max_steps=max_steps)
+    options = GenerateOptions(seed=seed, images=with_images, image_size=image_size, start_held=start_held, max_steps=max_steps)
     command = shlex.join(["annotate", *sys.argv[1:]])
     from annotate.sim.vulkan import VulkanNotFound
 
@@ -131,4 +134,6 @@ def print_generate_summary(summary) -> None:  # type: ignore[no-untyped-def]
     if not summary.complete:
         console.print("[red]fewer demos than asked for[/]: some seeds kept failing; see <task folder>/generate.json for why, or try another --seed")
     else:
-        console.print(f"next: annotate clevrskills --input {summary.out} --out annotations/generated")
+        images = "" if summary.images else " --images none"
+        target = shlex.quote(f"{summary.out}_annotated")
+        console.print(f"next: annotate clevrskills --input {shlex.quote(str(summary.out))} --out {target}{images}")

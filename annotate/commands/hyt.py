@@ -14,6 +14,8 @@ from pathlib import Path
 from typing import Annotated, Any, Optional
 
 import typer
+
+from annotate.commands.help import epilog
 from rich.console import Console
 from rich.markup import escape
 
@@ -22,7 +24,7 @@ from annotate.commands.common import fail
 hyt_app = typer.Typer(
     help="Hybrid Training (HyT): inspect the act / think / follow samples a trainer sees.",
     no_args_is_help=True,
-    rich_markup_mode="rich",
+    rich_markup_mode=None,
 )
 
 
@@ -64,15 +66,14 @@ def _token_view(sample: dict[str, Any], processor: Any) -> dict[str, Any]:
 
 
 @hyt_app.command(
-    epilog=(
-        "Examples:\n\n"
-        "  annotate hyt preview runs/cs3000 -n 8                  # 8 samples as drawn (act 0.25, think 0.5, follow 0.25)\n\n"
-        "  annotate hyt preview runs/cs3000 -n 4 --modality follow   # every sample in one modality\n\n"
-        "  annotate hyt preview runs/cs3000 --weights act=0.5,think=0.5,follow=0 --seed 1 --epoch 3\n\n"
-        "  annotate hyt preview runs/cs3000 --no-shuffle -n 20     # the first frames in dataset order\n\n"
-        "  annotate hyt preview runs/cs3000 --processor ckpt/processor   # also the tokens and the loss mask\n\n"
-        "  annotate hyt preview runs/cs3000 --json | jq .prompt"
-    ),
+    epilog=epilog([
+        "annotate hyt preview runs/cs3000 -n 8  # 8 samples as drawn (act 0.25, think 0.5, follow 0.25)",
+        "annotate hyt preview runs/cs3000 -n 4 --modality follow  # every sample in one modality",
+        "annotate hyt preview runs/cs3000 --weights act=0.5,think=0.5,follow=0 --seed 1 --epoch 3",
+        "annotate hyt preview runs/cs3000 --no-shuffle -n 20  # the first frames in dataset order",
+        "annotate hyt preview runs/cs3000 --processor ckpt/processor  # also the tokens and the loss mask",
+        "annotate hyt preview runs/cs3000 --json  # one JSON object per sample, e.g. for jq",
+    ]),
 )
 def preview(
     path: Annotated[Path, typer.Argument(help="A dataset folder written by annotate (data/, meta/).")],

@@ -7,14 +7,15 @@ from typing import Annotated, Optional
 
 import typer
 
+from annotate.commands.help import epilog
+
 from annotate.commands.common import console, fail
 
-REPORT_EPILOG = (
-    "Examples:\n\n"
-    "  annotate report runs/cs3000                      # -> runs/cs3000.report.html\n\n"
-    "  annotate report runs/cs3000 --episodes 40 --out cs3000.html\n\n"
-    "  annotate report runs/libero --truth demos/       # score against libero generate's phases.json\n\n"
-    "The page embeds every plot and fetches nothing: open it from disk in any browser."
+REPORT_EPILOG = epilog(
+    ["annotate report runs/cs3000  # -> runs/cs3000.report.html",
+     "annotate report runs/cs3000 --episodes 40 --out cs3000.html",
+     "annotate report runs/libero --truth demos/  # score against libero generate's phases.json"],
+    "The page embeds every plot and fetches nothing: open it from disk in any browser.",
 )
 
 

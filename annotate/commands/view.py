@@ -11,21 +11,22 @@ from typing import TYPE_CHECKING, Annotated, Optional
 
 import typer
 
+from annotate.commands.help import epilog
+
 from annotate.commands.common import console, fail
 
 if TYPE_CHECKING:  # the real import is deferred so `annotate --help` starts without loading rerun
     from annotate.viz.session import ViewPlan
 
 MANY_EPISODES = 50
-VIEW_EPILOG = (
-    "Examples:\n\n"
-    "  annotate view runs/cs3000 --episode 12                  # the native viewer\n\n"
-    "  annotate view runs/cs3000 -e 12 -e 40-45                # one tab per episode\n\n"
-    "  annotate view runs/cs3000 -e 12 --save ep12.rrd         # then: rerun ep12.rrd\n\n"
-    "  annotate view runs/cs3000 --web --port 9090 --grpc-port 9876\n\n"
-    "--web serves on 127.0.0.1 only; from another machine forward both ports:\n"
-    "ssh -L 9090:127.0.0.1:9090 -L 9876:127.0.0.1:9876 HOST, then open the printed address.\n"
-    "Nothing leaves the machine: Rerun's analytics are off and the page may only talk to 127.0.0.1."
+VIEW_EPILOG = epilog(
+    ["annotate view runs/cs3000 --episode 12  # the native viewer",
+     "annotate view runs/cs3000 -e 12 -e 40-45  # one tab per episode",
+     "annotate view runs/cs3000 -e 12 --save ep12.rrd  # then: rerun ep12.rrd",
+     "annotate view runs/cs3000 --web --port 9090 --grpc-port 9876"],
+    "--web serves on 127.0.0.1 only; from another machine forward both ports: "
+    "ssh -L 9090:127.0.0.1:9090 -L 9876:127.0.0.1:9876 HOST, then open the printed address. "
+    "Nothing leaves the machine: Rerun's analytics are off and the page may only talk to 127.0.0.1.",
 )
 
 

@@ -15,6 +15,9 @@ import numpy as np
 
 from annotate.labels.motion import CLOSE, MotionThresholds, direction_words, displacement_over_horizon
 
+# ECoT's word for a hand that stays put over the horizon; LIBERO's `move` column uses it too, so
+# a row's `move` and its MOVE primitive never disagree ("close" would read as "close gripper").
+STILL = "stop"
 GRIPPER_SPEED = 5e-4  # metres of finger opening per step: below it the fingers are still
 GRIPPER_CHANGE = 0.004  # a closing or opening must change the opening by this much to count
 
@@ -86,5 +89,5 @@ def motion_primitives(ee_pos: np.ndarray, opening: np.ndarray, horizon: int, thr
     text = np.empty(len(d), dtype=object)
     for i, (dirn, g) in enumerate(zip(direction, grip)):
         parts = ([] if dirn == CLOSE else [f"move {dirn}"]) + ([g] if g else [])
-        text[i] = ", ".join(parts) if parts else "stop"
+        text[i] = ", ".join(parts) if parts else STILL
     return Primitives(d, direction, text, spans)

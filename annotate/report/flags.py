@@ -77,7 +77,7 @@ def episode_flags(ep: Episode, image_size: tuple[int, int] | None) -> list[Flag]
         if moving and stop - start == 1:
             flags.append(Flag(i, "one-frame-moving", f"{text!r} ({kind}) lasts one frame", start))
         if moving and stop - start > 1:
-            close = sum(1 for t in range(start, stop) if ep.move[t].split()[-1:] == ["close"])
+            close = sum(1 for t in range(start, stop) if ep.move[t].split()[-1:] in (["close"], ["stop"]))
             if close / (stop - start) > CLOSE_SHARE:
                 flags.append(Flag(i, "mostly-close", f"{text!r}: \"close\" on {close} of {stop - start} frames", start))
         if kind == "pick" and ep.closed is not None:

@@ -22,7 +22,7 @@ from annotate.report.columns import Box, ObjectLayout, Point, read_boxes, read_p
 from annotate.viz.columns import ViewColumns, is_image_type, view_columns
 from annotate.viz.dataset import ViewDataset, open_dataset
 
-MOTION_WORDS = ("forward", "backward", "left", "right", "up", "down", "close")
+MOTION_WORDS = ("forward", "backward", "left", "right", "up", "down", "close", "stop")
 
 
 @dataclass

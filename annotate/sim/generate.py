@@ -106,10 +106,13 @@ class CellState:
         return ok + len(self.inflight) < self.cell.demos
 
 
-def hyt_composition(demos_per_group: int) -> list[Cell]:
-    """HyT's data: per task group 25% with 2 objects, 50% with 3, 25% with 4 (250/500/250 of 1000)."""
+def hyt_composition(demos: int) -> list[Cell]:
+    """HyT's data: `demos` in total, split equally over the task groups (the first groups take the
+    remainder, as annotate's --demos does), and per group 25% with 2 objects, 50% with 3, 25% with 4
+    (250/500/250 of 1000 per group for --demos 3000)."""
     cells = []
-    for group in GROUPS:
+    for g, group in enumerate(GROUPS):
+        demos_per_group = demos // len(GROUPS) + (g < demos % len(GROUPS))
         n2 = round(demos_per_group * GROUP_SHARES[2])
         n4 = round(demos_per_group * GROUP_SHARES[4])
         for objects, n in ((2, n2), (3, demos_per_group - n2 - n4), (4, n4)):

@@ -7,24 +7,25 @@ from typing import Annotated, Optional
 
 import typer
 
+from annotate.commands.help import epilog
+
 from annotate.commands.common import AxisCm, FileMb, Images, Overwrite, Quiet, SubsetSeed, check_run_options, listing_interruptible, default_workers, fail, no_episodes, run_or_fail, select_or_fail, MaxWorkerMb
 from annotate.workers import DEFAULT_MAX_WORKER_MB
 
 clevrskills_app = typer.Typer(
     help="Annotate ClevrSkills demos (native traj_* folders) with the oracle's subtasks and motion directions.",
-    rich_markup_mode="rich",
+    rich_markup_mode=None,
 )
 
 
 @clevrskills_app.callback(
     invoke_without_command=True,
-    epilog=(
-        "Examples:\n\n"
-        "  annotate clevrskills                                    # bundled data_samples/clevrskills\n\n"
-        "  annotate clevrskills --input /data/clevrskills --demos 3000 --out runs/cs3000 --workers 8\n\n"
-        "  annotate clevrskills --input demos/ --demos 300 --images none   # labels only\n\n"
-        "A killed run resumes when the same command is run again. --demos N takes the same nested,\n"
-        "stratified subset on every machine (300 inside 750 inside 1500 inside 3000)."
+    epilog=epilog(
+        ["annotate clevrskills  # bundled data_samples/clevrskills -> ./annotations/clevrskills",
+         "annotate clevrskills --input /data/clevrskills --demos 3000 --out runs/cs3000 --workers 8",
+         "annotate clevrskills --input demos/ --demos 300 --images none  # labels only"],
+        "A killed run resumes when the same command is run again. --demos N takes the same nested, "
+        "stratified subset on every machine (300 inside 750 inside 1500 inside 3000).",
     ),
 )
 def clevrskills(
@@ -36,7 +37,7 @@ def clevrskills(
     workers: Annotated[int, typer.Option(help="Worker processes (the output is identical for any number).")] = default_workers(),
     images: Annotated[Images, typer.Option(help="jpeg: store the base camera frame per step; none: labels only.")] = Images.jpeg,
     image_size: Annotated[int, typer.Option(help="Side of the stored square frames, pixels.")] = 224,
-    close_cm: Annotated[float, typer.Option(help="Under this distance to the subtask's end the motion word is 'close'.")] = 1.0,
+    close_cm: Annotated[float, typer.Option(help="Under this distance to the subtask's end the motion word is 'close' (no direction).")] = 1.0,
     axis_cm: AxisCm = 1.0,
     file_mb: FileMb = 100.0,
     overwrite: Overwrite = False,

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import shlex
 from enum import Enum
 from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
+
+from annotate.commands.help import epilog
 
 from annotate.commands.common import AxisCm, FileMb, Images, Overwrite, Quiet, SubsetSeed, check_run_options, console, default_workers, listing_interruptible, fail, no_episodes, run_or_fail, select_or_fail, MaxWorkerMb
 from annotate.workers import DEFAULT_MAX_WORKER_MB
@@ -16,7 +19,7 @@ from annotate.sources.libero.orientation import Orientation
 
 libero_app = typer.Typer(
     help="Annotate LIBERO demos (robomimic-style HDF5, original or OpenVLA variant) with the HyT paper's CoT.",
-    rich_markup_mode="rich",
+    rich_markup_mode=None,
 )
 
 
@@ -32,22 +35,21 @@ class Variant(str, Enum):
 
 @libero_app.callback(
     invoke_without_command=True,
-    epilog=(
-        "Examples:\n\n"
-        "  annotate libero                                              # bundled data_samples/libero\n\n"
-        "  annotate libero --input /data/libero_spatial --out runs/spatial --workers 4\n\n"
-        "  annotate libero --input /data/libero_spatial_no_noops --suite libero_spatial --out runs/spatial_ovla\n\n"
-        "  annotate libero --input demos/ --boxes projection --images none   # labels only, no render\n\n"
-        "  annotate libero --input /data/libero_10 --llm gemma-2-9b --out runs/long        # local weights (vLLM on a GPU, else transformers)\n\n"
-        "  annotate libero --input /data/libero_goal --llm gemma-2-9b --llm-url http://127.0.0.1:8000/v1 --llm-concurrency 32\n\n"
-        "  annotate libero generate --suite libero_spatial --task 0 --demos 5 --out demos/\n\n"
-        "Every stored state is replayed in the LIBERO simulator (one scene per task per worker) for the\n"
-        "object boxes and gripper pixel; the plan comes from the task's BDDL goal (no --llm), or from the\n"
-        "paper's two prompts to an LLM (--llm), validated, re-asked and, when an answer never validates,\n"
-        "replaced by the grounded plan for that episode; answers are cached (--llm-cache), so a rerun\n"
-        "asks the model nothing. Frames,\n"
-        "boxes and pixels share one orientation (--image-orientation; default openvla = raw[::-1, ::-1],\n"
-        "the orientation OpenVLA and ECoT use). A killed run resumes when the same command is run again."
+    epilog=epilog(
+        ["annotate libero  # bundled data_samples/libero -> ./annotations/libero",
+         "annotate libero --input /data/libero_spatial --out runs/spatial --workers 4",
+         "annotate libero --input /data/libero_spatial_no_noops --suite libero_spatial --out runs/spatial_ovla",
+         "annotate libero --input demos/ --boxes projection --images none  # labels only, no render",
+         "annotate libero --input /data/libero_10 --llm gemma-2-9b --out runs/long  # local weights (vLLM on a GPU, else transformers)",
+         "annotate libero --input /data/libero_goal --llm gemma-2-9b --llm-url http://127.0.0.1:8000/v1 --llm-concurrency 32",
+         "annotate libero generate --suite libero_spatial --task 0 --demos 5 --out demos/"],
+        "Every stored state is replayed in the LIBERO simulator (one scene per task per worker) for the "
+        "object boxes and gripper pixel; the plan comes from the task's BDDL goal (no --llm), or from the "
+        "paper's two prompts to an LLM (--llm), validated, re-asked and, when an answer never validates, "
+        "replaced by the grounded plan for that episode; answers are cached (--llm-cache), so a rerun "
+        "asks the model nothing. Frames, boxes and pixels share one orientation (--image-orientation; "
+        "default openvla = raw[::-1, ::-1], the orientation OpenVLA and ECoT use). A killed run resumes "
+        "when the same command is run again.",
     ),
 )
 def libero(
@@ -71,7 +73,7 @@ def libero(
     image_orientation: Annotated[Orientation, typer.Option(help="openvla: raw[::-1, ::-1] (OpenVLA / ECoT); upright: raw[::-1]; raw: as stored (upside down). Boxes and gripper pixel follow it.")] = Orientation.openvla,
     boxes: Annotated[Boxes, typer.Option(help="segmentation: tight boxes of the visible pixels (one render per step); projection: projected geom boxes, no render (faster, looser, ignores occlusion).")] = Boxes.segmentation,
     motion_horizon: Annotated[int, typer.Option(help="Steps ahead the MOVE primitive looks (ECoT uses a few steps).")] = 5,
-    close_cm: Annotated[float, typer.Option(help="Under this displacement over the horizon the hand counts as still ('stop').")] = 1.0,
+    close_cm: Annotated[float, typer.Option(help="Under this displacement over the horizon the hand counts as still: 'stop' in both move and motion_primitive (ECoT's word).")] = 1.0,
     axis_cm: AxisCm = 1.0,
     file_mb: FileMb = 100.0,
     overwrite: Overwrite = False,
@@ -172,13 +174,14 @@ def _already_complete(out: Path, spec, selected, demos, seed) -> bool:
 
 
 @libero_app.command(
-    epilog=(
-        "Examples:\n\n"
-        "  annotate libero generate --suite libero_spatial --task 0 --demos 5 --out demos/\n\n"
-        "  annotate libero generate --suite libero_goal --task 8 --demos 2 --variant openvla --out demos_ovla/\n\n"
-        "Writes <task>_demo.hdf5 (only successful demos) and <task>_demo.phases.json (the scripted phases,\n"
-        "the subtask each belongs to, and the simulator's boxes and gripper pixel per step: the ground\n"
-        "truth benchmarks/bench_libero.py scores the annotation against)."
+    epilog=epilog(
+        ["annotate libero generate --suite libero_spatial --task 0 --demos 5 --out demos/",
+         "annotate libero generate --suite libero_goal --task 8 --demos 2 --variant openvla --out demos_ovla/",
+         "annotate libero --input demos/ --out annotations/libero_generated  # then annotate them"],
+        "Writes <task>_demo.hdf5 (only successful demos) and <task>_demo.phases.json (the scripted phases, "
+        "the subtask each belongs to, and the simulator's boxes and gripper pixel per step: the ground "
+        "truth benchmarks/bench_libero.py scores the annotation against). Attempt i starts from the "
+        "task's benchmark initial state --seed + i, as generate's seeds do for ClevrSkills.",
     ),
 )
 def generate(
@@ -188,8 +191,12 @@ def generate(
     demos: Annotated[int, typer.Option(help="Successful demos to write.")] = 1,
     variant: Annotated[Variant, typer.Option(help="original: as LIBERO's create_dataset.py (128 px, data attrs, obs after each action, first 5 steps dropped); openvla: 256 px, obs before each action, no-op steps removed, no attrs.")] = Variant.original,
     image_size: Annotated[Optional[int], typer.Option(help="Frame side in pixels. Default: 128 original, 256 openvla.")] = None,
-    first_init: Annotated[int, typer.Option(help="First of the task's benchmark initial states to start from.")] = 0,
-    max_attempts: Annotated[Optional[int], typer.Option(help="Initial states to try at most. Default: 3 x --demos.")] = None,
+    seed: Annotated[int, typer.Option("--seed", help="First of the task's benchmark initial states; attempt i starts from state seed + i.")] = 0,
+    max_init_states: Annotated[Optional[int], typer.Option(help="Initial states to try at most. Default: 3 x --demos.")] = None,
+    overwrite: Annotated[bool, typer.Option("--overwrite/--no-overwrite", help="Replace the task's demo file in --out if it exists.")] = False,
+    quiet: Quiet = False,
+    first_init: Annotated[Optional[int], typer.Option("--first-init", hidden=True, help="Old name of --seed.")] = None,
+    max_attempts: Annotated[Optional[int], typer.Option("--max-attempts", hidden=True, help="Old name of --max-init-states.")] = None,
 ) -> None:
     """Scripted waypoint demos of a LIBERO task, in LIBERO's own HDF5 format."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
@@ -202,12 +209,22 @@ def generate(
         fail("--demos must be at least 1")
     if image_size is not None and image_size < 16:
         fail("--image-size must be at least 16")
+    seed = first_init if first_init is not None else seed
+    max_init_states = max_attempts if max_attempts is not None else max_init_states
+    if max_init_states is not None and max_init_states < 1:
+        fail("--max-init-states must be at least 1")
     options = GenerateOptions(suite=suite, task=task, demos=demos, out=out, variant=variant.value,
-                              image_size=image_size, max_attempts=max_attempts, first_init=first_init)
+                              image_size=image_size, max_attempts=max_init_states, first_init=seed)
     columns = [TextColumn("[bold]generate"), BarColumn(), MofNCompleteColumn(), TextColumn("attempts {task.fields[attempts]}"),
                TimeElapsedColumn()]
     try:
-        with Progress(*columns, console=console) as bar:
+        if not overwrite and any(Path(out).glob("*_demo.hdf5")):
+            from annotate.sim.libero.generate import benchmark_task
+
+            name = benchmark_task(suite, task)[0]
+            if (Path(out) / f"{name}_demo.hdf5").exists():
+                fail(f"--out {out} already holds {name}_demo.hdf5; pass --overwrite to replace it, or choose another --out")
+        with Progress(*columns, console=console, disable=quiet) as bar:
             job = bar.add_task("generate", total=demos, attempts=0)
             report = run_generate(options, lambda attempts, kept, ok: bar.update(job, completed=kept, attempts=attempts))
     except (ValueError, ScriptError) as exc:
@@ -217,4 +234,5 @@ def generate(
         raise typer.Exit(3)
     console.print(f"wrote {report.kept} demo(s) to {report.file}\n  phases and simulator truth: {report.phases_file}\n"
                   f"  {report.attempts} attempt(s), {len(report.failed_inits)} failed, {report.steps} steps, {report.seconds:.0f} s")
+    console.print(f"next: annotate libero --input {shlex.quote(str(Path(out).resolve()))} --out {shlex.quote(str(Path(out).resolve()))}_annotated --suite {shlex.quote(suite)}")
     raise typer.Exit(0 if report.kept == demos else 3)

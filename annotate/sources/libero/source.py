@@ -27,7 +27,7 @@ import numpy as np
 
 from annotate import safe_io
 from annotate.episode import AnnotatedEpisode, EpisodeError, EpisodeRef, Segment
-from annotate.labels.motion import MotionThresholds
+from annotate.labels.motion import CLOSE, MotionThresholds
 from annotate.labels.objects import bounded_object_list, object_columns
 from annotate.labels.objects import feature_names as object_feature_names
 from annotate.sources.libero import alignment, tasks
@@ -37,7 +37,7 @@ from annotate.plan.grounded import GroundedPlanner
 from annotate.sources.libero.orientation import Orientation, orient_boxes, orient_images, orient_points
 from annotate.plan.llm.provenance import PROVENANCE_FIELDS, episode_provenance
 from annotate.plan.contract import Plan, Planner, PlanningInput, StepEntry
-from annotate.labels.primitives import Primitives, finger_opening, motion_primitives
+from annotate.labels.primitives import STILL, Primitives, finger_opening, motion_primitives
 from annotate.thoughts.templates import task_prompt
 from annotate.video import jpeg_bytes
 
@@ -348,7 +348,7 @@ def _columns(ref: EpisodeRef, options: LiberoOptions, resolved: tasks.ResolvedTa
         "subtask_index": seg_of_step.astype(np.int64),
         "subtask_kind": kinds[seg_of_step],
         "moving": np.ones(t, dtype=bool),
-        "move": prims.direction.astype(object),
+        "move": np.where(prims.direction == CLOSE, STILL, prims.direction).astype(object),
         "motion": prims.displacement.astype(np.float32),
         "plan": np.full(t, plan_str, dtype=object),
         "visible_objects_json": object_cols["visible_objects_json"],

@@ -9,6 +9,8 @@ from typing import Annotated, Optional
 
 import typer
 
+from annotate.commands.help import epilog
+
 from annotate.commands.common import AxisCm, FileMb, Images, Overwrite, Quiet, SubsetSeed, console, check_number, check_run_options, listing_interruptible, default_workers, fail, no_episodes, run_or_fail, select_or_fail, MaxWorkerMb
 from annotate.workers import DEFAULT_MAX_WORKER_MB
 
@@ -27,26 +29,25 @@ class QuatOrder(str, Enum):
 
 teleop_app = typer.Typer(
     help="Annotate teleop pick-and-place demos (LeRobot v3.0 / v2.1 or plain recordings) with the paper's gripper keyframes.",
-    rich_markup_mode="rich",
+    rich_markup_mode=None,
 )
 
 
 @teleop_app.callback(
     invoke_without_command=True,
-    epilog=(
-        "Examples:\n\n"
-        "  annotate teleop                                                   # bundled data_samples/teleop -> ./annotations/teleop/<name>\n\n"
-        "  annotate teleop --input /data/xarm_teleop --keyframe-cm 3 --out runs/teleop\n\n"
-        "  annotate teleop --input recs/ --position tcp_x,tcp_y,tcp_z --orientation rx,ry,rz --angles deg \\\n"
-        "      --gripper gripper_pos --gripper-open-value 850 --gripper-closed-value 0\n\n"
-        "  annotate teleop --input lerobot_ds/ --position 'observation.state[0:3]' --orientation 'observation.state[3:7]' \\\n"
-        "      --gripper 'observation.state[7]' --camera observation.images.front\n\n"
-        "Input: a LeRobot v3.0 or v2.1 dataset (meta/info.json), or a folder of per-episode CSV / Parquet\n"
-        "recordings with episodes.jsonl / episodes.csv naming each file and its task (optional 'video': an\n"
-        "mp4 whose frame i is row i). Tasks must read 'place the {obj1} {position} the {obj2}'.\n\n"
-        "Column specs: NAME, NAME[i], NAME[i:j], NAME[entry] (LeRobot names), or a bare entry name of\n"
-        "observation.state. Positions are taken in the robot base frame (+x forward, +y left, +z up);\n"
-        "--axes says otherwise. A killed run resumes when the same command is run again."
+    epilog=epilog(
+        ["annotate teleop  # bundled data_samples/teleop -> ./annotations/teleop/<name>",
+         "annotate teleop --input /data/xarm_teleop --keyframe-cm 3 --out runs/teleop",
+         "annotate teleop --input recs/ --position tcp_x,tcp_y,tcp_z --orientation rx,ry,rz --angles deg "
+         "--gripper gripper_pos --gripper-open-value 850 --gripper-closed-value 0",
+         "annotate teleop --input lerobot_ds/ --position 'observation.state[0:3]' "
+         "--orientation 'observation.state[3:7]' --gripper 'observation.state[7]' --camera observation.images.front"],
+        "Input: a LeRobot v3.0 or v2.1 dataset (meta/info.json), or a folder of per-episode CSV / Parquet "
+        "recordings with episodes.jsonl / episodes.csv naming each file and its task (optional 'video': an "
+        "mp4 whose frame i is row i). Tasks must read 'place the {obj1} {position} the {obj2}'.",
+        "Column specs: NAME, NAME[i], NAME[i:j], NAME[entry] (LeRobot names), or a bare entry name of "
+        "observation.state. Positions are taken in the robot base frame (+x forward, +y left, +z up); "
+        "--axes says otherwise. A killed run resumes when the same command is run again.",
     ),
 )
 def teleop(
@@ -66,7 +67,7 @@ def teleop(
     gripper_closed_value: Annotated[float, typer.Option(help="The gripper reading when fully closed.")] = 0.0,
     close_at: Annotated[float, typer.Option(help="Hysteresis: closed once the closure (0 open .. 1 closed) reaches this.")] = 0.25,
     open_at: Annotated[float, typer.Option(help="Hysteresis: open again once the closure falls to this.")] = 0.10,
-    max_attempts: Annotated[int, typer.Option(help="Reject episodes whose successful grasp comes after more attempts than this.")] = 3,
+    max_attempts: Annotated[int, typer.Option("--max-grasp-attempts", "--max-attempts", help="Reject episodes whose successful grasp comes after more grasp attempts than this.")] = 3,
     still_mm: Annotated[float, typer.Option(help="No-motion: |dx| under this on every axis, millimetres ...")] = 0.01,
     still_deg: Annotated[float, typer.Option(help="... and |dphi| under this, degrees ...")] = 0.01,
     still_gripper: Annotated[float, typer.Option(help="... and the closure changes less than this (0..1).")] = 0.05,
@@ -75,7 +76,7 @@ def teleop(
     images: Annotated[Images, typer.Option(help="jpeg: store the camera frame per step; none: labels only.")] = Images.jpeg,
     camera: Annotated[Optional[str], typer.Option(help="The camera written as observation.images.base. Default: the first one.")] = None,
     image_size: Annotated[int, typer.Option(help="Side of the stored square base-camera frames, pixels.")] = 224,
-    close_cm: Annotated[float, typer.Option(help="Under this distance to the subtask's end the motion word is 'close'.")] = 1.0,
+    close_cm: Annotated[float, typer.Option(help="Under this distance to the subtask's end the motion word is 'close' (no direction).")] = 1.0,
     axis_cm: AxisCm = 1.0,
     demos: Annotated[Optional[int], typer.Option(help="Annotate a deterministic subset of N episodes. Default: all.")] = None,
     seed: SubsetSeed = 0,
