@@ -36,3 +36,20 @@ def epilog(examples: list[str], *notes: str) -> str:
             block.extend(textwrap.wrap(comment.strip(), WIDTH, initial_indent="  # ", subsequent_indent="  # "))
         block.extend(_wrap(command.strip()))
     return "\n".join(block) + "".join(f"\n\n{n}" for n in notes)
+
+
+def _plain_argument_usage() -> None:
+    """Typer writes a required argument as `{path}` in the usage line, which reads like a shell
+    brace or a template; click's own convention, the upper-case metavar (`DATASET`), is kept."""
+    from typer.core import TyperArgument
+
+    def usage_name(self) -> str:  # type: ignore[no-untyped-def]
+        name = self.metavar or (self.name or "ARG").upper()
+        name = name if self.required else f"[{name}]"
+        return name + ("..." if self.nargs != 1 else "")
+
+    if hasattr(TyperArgument, "_usage_display_name"):
+        TyperArgument._usage_display_name = usage_name  # type: ignore[method-assign]
+
+
+_plain_argument_usage()

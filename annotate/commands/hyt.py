@@ -25,6 +25,7 @@ hyt_app = typer.Typer(
     help="Hybrid Training (HyT): inspect the act / think / follow samples a trainer sees.",
     no_args_is_help=True,
     rich_markup_mode=None,
+    epilog=epilog(["annotate hyt preview runs/cs3000 -n 8  # the formatted samples, as the model sees them"]),
 )
 
 
@@ -76,7 +77,7 @@ def _token_view(sample: dict[str, Any], processor: Any) -> dict[str, Any]:
     ]),
 )
 def preview(
-    path: Annotated[Path, typer.Argument(help="A dataset folder written by annotate (data/, meta/).")],
+    path: Annotated[Path, typer.Argument(metavar="DATASET", help="A dataset folder written by annotate (data/, meta/).")],
     n: Annotated[int, typer.Option("-n", "--num", help="How many samples to print.")] = 8,
     seed: Annotated[int, typer.Option(help="The training seed: fixes order and modality draws.")] = 0,
     epoch: Annotated[int, typer.Option(help="The epoch whose draws to show (modalities are redrawn per epoch).")] = 0,

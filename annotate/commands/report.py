@@ -20,7 +20,7 @@ REPORT_EPILOG = epilog(
 
 
 def report(
-    dataset: Annotated[Path, typer.Argument(help="A dataset folder written by annotate (e.g. runs/cs3000).", show_default=False)],
+    dataset: Annotated[Path, typer.Argument(metavar="DATASET", help="A dataset folder written by annotate (e.g. runs/cs3000).", show_default=False)],
     out: Annotated[Optional[Path], typer.Option("--out", "-o", help="The HTML file to write. Default: DATASET.report.html beside the dataset.")] = None,
     truth: Annotated[Optional[Path], typer.Option(help="Ground truth: a LIBERO phases.json (or a folder of them), a teleop "
                                                        "ground_truth.json, a ClevrSkills demo folder. Default: what the "

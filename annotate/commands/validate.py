@@ -11,7 +11,7 @@ from annotate.commands.common import console
 
 
 def validate(
-    path: Annotated[Path, typer.Argument(help="A dataset folder written by annotate.")],
+    path: Annotated[Path, typer.Argument(metavar="DATASET", help="A dataset folder written by annotate.")],
 ) -> None:
     """Check a dataset against its schema and manifest; report every problem found at once."""
     from annotate.shards.validate import validate_dataset

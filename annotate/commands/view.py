@@ -31,7 +31,7 @@ VIEW_EPILOG = epilog(
 
 
 def view(
-    dataset: Annotated[Path, typer.Argument(help="A dataset folder written by annotate (e.g. runs/cs3000).", show_default=False)],
+    dataset: Annotated[Path, typer.Argument(metavar="DATASET", help="A dataset folder written by annotate (e.g. runs/cs3000).", show_default=False)],
     episode: Annotated[Optional[list[str]], typer.Option(
         "--episode", "-e", metavar="SPEC", help="Episode index (12), inclusive range (10-20) or list (3,5); repeat for more. "
                                 "Default: the first episode.")] = None,
