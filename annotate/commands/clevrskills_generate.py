@@ -136,4 +136,4 @@ def print_generate_summary(summary) -> None:  # type: ignore[no-untyped-def]
     else:
         images = "" if summary.images else " --images none"
         target = shlex.quote(f"{summary.out}_annotated")
-        console.print(f"next: annotate clevrskills --input {shlex.quote(str(summary.out))} --out {target}{images}")
+        console.print(f"next: annotate clevrskills --input {shlex.quote(str(summary.out))} --out {target}{images}", soft_wrap=True)

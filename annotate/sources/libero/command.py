@@ -234,5 +234,5 @@ def generate(
         raise typer.Exit(3)
     console.print(f"wrote {report.kept} demo(s) to {report.file}\n  phases and simulator truth: {report.phases_file}\n"
                   f"  {report.attempts} attempt(s), {len(report.failed_inits)} failed, {report.steps} steps, {report.seconds:.0f} s")
-    console.print(f"next: annotate libero --input {shlex.quote(str(Path(out).resolve()))} --out {shlex.quote(str(Path(out).resolve()))}_annotated --suite {shlex.quote(suite)}")
+    console.print(f"next: annotate libero --input {shlex.quote(str(Path(out).resolve()))} --out {shlex.quote(str(Path(out).resolve()))}_annotated --suite {shlex.quote(suite)}", soft_wrap=True)
     raise typer.Exit(0 if report.kept == demos else 3)
