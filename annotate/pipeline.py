@@ -16,7 +16,7 @@ import shutil
 import time
 import traceback
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
@@ -32,6 +32,7 @@ from annotate.shards.dataset import BUILDING, STAGING, DatasetSpec, Staging, ass
 from annotate.episode import AnnotatedEpisode, EpisodeError, EpisodeRef
 from annotate.shards.schema import frame_schema
 from annotate.shards.stats import episode_stats
+from annotate.progress import StepsBar, listening, rate_text
 from annotate.subset import composition
 from annotate.workers import DEFAULT_MAX_WORKER_MB, map_episodes, out_of_memory_reason
 
@@ -310,29 +311,32 @@ def _run_locked(spec: SourceSpec, selected: list[EpisodeRef], out: Path, keys: l
 
 def _map(spec: SourceSpec, schema: pa.Schema, out: Path, pending: list[EpisodeRef], workers: int,
          max_worker_mb: int | None, sidecars: dict[str, dict[str, Any]], console: Console, show: bool, total: int, done: int) -> None:
-    columns = [TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-               TextColumn("{task.fields[rate]} episodes/s"), TextColumn("rejected {task.fields[rejected]}"),
-               TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn()]
+    columns = [TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.fields[count]}"),
+               TextColumn("{task.fields[rate]}"), TextColumn("{task.fields[rejected]}"),
+               TimeElapsedColumn(), TextColumn("ETA {task.fields[eta]}")]
     started = time.perf_counter()
     rejected = sum(1 for s in sidecars.values() if s["status"] == "rejected")
     with Progress(*columns, console=console, disable=not show, transient=False) as bar:
-        task = bar.add_task(f"annotate {spec.name}", total=total, completed=done, rate="-", rejected=rejected)
+        task = bar.add_task(f"annotate {spec.name}", total=total, completed=done, rate="-", eta="-:--:--",
+                            count=f"{done}/{total}", rejected=f"rejected {rejected}")
+        steps = StepsBar(bar, len(pending), started, task)
 
         def finished(result: dict[str, Any]) -> None:
             nonlocal rejected
             sidecars[result["key"]] = _summary_of(result)
             rejected += result["status"] == "rejected"
             n = len(sidecars) - done
-            rate = n / max(time.perf_counter() - started, 1e-9)
-            bar.update(task, advance=1, rate=f"{rate:.1f}", rejected=rejected)
+            bar.update(task, advance=1, count=f"{len(sidecars)}/{total}",
+                       rate=rate_text(n, time.perf_counter() - started, "episode"), rejected=f"rejected {rejected}")
 
-        if workers <= 1 or len(pending) <= 1:
-            for ref in pending:
-                finished(_work(ref, spec, schema, out))
-            return
-        staging = Staging(out)
-        map_episodes(_work, pending, (spec, schema, out), workers=workers, max_mb=max_worker_mb, done=finished,
-                     died=lambda ref, reason: _reject(staging, ref, str(ref.path), reason))
+        with listening(out / STAGING / "progress", steps.poll) if show else nullcontext():
+            if workers <= 1 or len(pending) <= 1:
+                for ref in pending:
+                    finished(_work(ref, spec, schema, out))
+                return
+            staging = Staging(out)
+            map_episodes(_work, pending, (spec, schema, out), workers=workers, max_mb=max_worker_mb, done=finished,
+                         died=lambda ref, reason: _reject(staging, ref, str(ref.path), reason))
 
 
 def _episode_counts(staging: Staging, keys: list[str], fields: tuple[str, ...]) -> dict[str, dict[str, int]]:
@@ -375,7 +379,8 @@ def print_summary(summary: RunSummary, console: Console) -> None:
     if summary.resumed and not summary.already_complete:
         t.add_row("resumed", f"{summary.resumed} episodes were already staged by an earlier run")
     if not summary.already_complete:
-        t.add_row("throughput", f"{summary.episodes_per_s:.1f} episodes/s, {summary.elapsed_s:.1f} s in all")
+        done = summary.annotated + summary.rejected - summary.resumed
+        t.add_row("throughput", f"{rate_text(done, summary.elapsed_s, 'episode')}, {summary.elapsed_s:.1f} s in all")
     console.print(t)
     for r in summary.rejects[:20]:
         console.print(f"  [red]rejected[/] {r['episode']}: {r['file']}: {r['reason']}")

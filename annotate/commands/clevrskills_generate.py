@@ -93,21 +93,29 @@ def generate(
 
 
 def _run_with_progress(cells, out, options, workers, overwrite, command, quiet, run_generate):  # type: ignore[no-untyped-def]
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+    import tempfile
     import time
+    from contextlib import nullcontext
+
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from annotate.progress import StepsBar, listening, rate_text
 
     wanted = sum(c.demos for c in cells)
-    columns = [TextColumn("[bold]generate"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[rate]} demos/s"),
-               TextColumn("failed {task.fields[failed]}"), TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn()]
+    columns = [TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.fields[count]}"),
+               TextColumn("{task.fields[rate]}"), TextColumn("{task.fields[rejected]}"), TimeElapsedColumn(),
+               TextColumn("ETA {task.fields[eta]}")]
     start = time.perf_counter()
     with Progress(*columns, console=console, disable=quiet) as bar:
-        task = bar.add_task("generate", total=wanted, rate="-", failed=0)
+        task = bar.add_task("generate", total=wanted, count=f"0/{wanted}", rate="-", rejected="failed 0", eta="-:--:--")
+        steps = StepsBar(bar, wanted, start, task)  # steps of each seed's step budget (it ends on success)
 
         def progress(written: int, total: int, failures: int) -> None:
-            rate = written / max(time.perf_counter() - start, 1e-9)
-            bar.update(task, completed=written, rate=f"{rate:.2f}", failed=failures)
+            bar.update(task, completed=written, count=f"{written}/{wanted}",
+                       rate=rate_text(written, time.perf_counter() - start, "demo"), rejected=f"failed {failures}")
 
-        return run_generate(cells, out, options, workers=workers, overwrite=overwrite, command=command, progress=progress)
+        with listening(Path(tempfile.mkdtemp(prefix="hyt-progress-")), steps.poll) if not quiet else nullcontext():
+            return run_generate(cells, out, options, workers=workers, overwrite=overwrite, command=command, progress=progress)
 
 
 def print_generate_summary(summary) -> None:  # type: ignore[no-untyped-def]

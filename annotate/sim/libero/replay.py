@@ -12,6 +12,8 @@ from enum import Enum
 
 import numpy as np
 
+from annotate.progress import report
+
 from annotate.sim.libero.camera import Camera
 from annotate.sim.libero.labels import GeomSet, OwnerPoints, distances, mask_boxes, projected_boxes
 from annotate.sim.libero.render import Renderer
@@ -97,6 +99,7 @@ class Replayer:
         camera = None
         data = scene.data
         for i in range(t):
+            report(i, t)
             scene.set_state(states[i])
             if camera is None:
                 camera = self.camera()
@@ -108,5 +111,6 @@ class Replayer:
             xpos, xmat = np.asarray(data.geom_xpos), np.asarray(data.geom_xmat)
             dist[i] = distances(ee[i], self.aabb, xpos, xmat, self.object_geoms)
             pdist[i] = distances(ee[i], self.aabb, xpos, xmat, self.part_geoms)
+        report(t, t)
         pixels = camera.project(ee)[0] if camera is not None else np.zeros((0, 2))
         return ReplayLabels(self.objects.names, boxes, visible, pixels, ee, ori, qpos, obj, dist, self.part_names, pdist)

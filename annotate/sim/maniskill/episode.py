@@ -15,6 +15,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+
+from annotate.progress import report
 import sapien
 
 from annotate import __version__
@@ -83,6 +85,7 @@ def run_episode(env: HytClevrSkillsEnv, plan: TaskPlan, config: EpisodeConfig) -
     max_steps = config.max_steps or BASE_STEPS + STEPS_PER_GOAL * len(plan.goals)
     streak = 0
     for t in range(max_steps):
+        report(t, max_steps)  # of the step budget: an episode that solves early jumps to the end
         ctx.step_index = t
         action = solver.step()
         rec.act(action, solver.chain(), solver.labels())
@@ -96,6 +99,7 @@ def run_episode(env: HytClevrSkillsEnv, plan: TaskPlan, config: EpisodeConfig) -
         streak = streak + 1 if ok else 0
         if streak >= SETTLE_STEPS:
             break
+    report(max_steps, max_steps)
     seconds = time.perf_counter() - start
     errors = checks.placement_errors_cm()
     starts = [s for s, _ in ctx.emissions] + [rec.num_steps]
