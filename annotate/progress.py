@@ -150,6 +150,7 @@ class StepsBar:
     def __init__(self, bar, episodes: int, started: float, episodes_task=None) -> None:  # type: ignore[no-untyped-def]
         self.bar, self.episodes, self.started, self.episodes_task = bar, episodes, started, episodes_task
         self.task = None
+        self.first = (started, 0)
         self.lock = threading.Lock()
 
     def poll(self, s: Steps) -> None:
@@ -160,9 +161,12 @@ class StepsBar:
             seen = s.finished + s.running
             mean = (s.finished_steps + s.total) / seen if seen else 0.0
             total = max(done, s.finished_steps + s.total + int(mean * max(self.episodes - seen, 0)))
-            elapsed = time.perf_counter() - self.started
-            eta = (total - done) / (done / elapsed) if done and elapsed > 0 else None
-            fields = dict(count=f"{done}/{total} steps", rate=rate_text(done, elapsed, "step"), eta=eta_text(eta),
+            now = time.perf_counter()
+            if self.task is None:  # rates from the first step seen: scene building is not stepping
+                self.first = (now, done)
+            counted, elapsed = done - self.first[1], now - self.first[0]
+            eta = (total - done) / (counted / elapsed) if counted > 0 and elapsed > 0 else None
+            fields = dict(count=f"{done}/{total} steps", rate=rate_text(counted, elapsed, "step"), eta=eta_text(eta),
                           rejected="")
             if self.task is None:
                 self.task = self.bar.add_task("  steps", total=max(total, 1), completed=done, **fields)

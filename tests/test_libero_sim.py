@@ -93,6 +93,9 @@ def test_sample_labels_match_the_simulator_truth(sample_episode):
     pick = next(s for s in ep.segments if s.kind == "pick")
     assert c["nearest_object"][pick.stop - 1] == "akita_black_bowl_1"
     assert any("close gripper" in m for m in c["motion_primitive"][pick.start:pick.stop])
+    # One word for a still hand in both columns of a row (--close-cm): `move` "stop" exactly where MOVE has no "move ...".
+    assert "close" not in set(c["move"]) and "stop" in set(c["move"])
+    assert all((mv == "stop") == (not m.startswith("move ")) for mv, m in zip(c["move"], c["motion_primitive"]))
     raw = hdf5.read_demo(SAMPLE, "demo_0").agentview[10]
     jpeg = np.asarray(Image.open(io.BytesIO(c["observation.images.base"][10])), dtype=np.int16)
     assert np.abs(jpeg - raw[::-1, ::-1]).mean() < 6 < np.abs(jpeg - raw).mean()
@@ -101,7 +104,7 @@ def test_sample_labels_match_the_simulator_truth(sample_episode):
     again = source.annotate_episode(ref, options)
     assert cached_scenes() == 1  # the second episode of the task reused the scene
     assert list(again.columns["thought"]) == list(c["thought"])  # replay is deterministic
-    assert again.columns["object_positions"] == c["object_positions"]  # the stepped last state too
+    np.testing.assert_array_equal(again.columns["object_positions"], c["object_positions"])  # the stepped last state too
 
 
 def _copy(src: Path, dst: Path, edit=None) -> Path:

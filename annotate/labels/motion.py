@@ -20,6 +20,9 @@ from dataclasses import dataclass
 import numpy as np
 
 CLOSE = "close"
+# ECoT's word for a hand that stays put over a horizon (LIBERO's MOVE primitive); LIBERO's `move`
+# column says it too, so a row's `move` and MOVE never disagree ("close" reads as "close gripper").
+STILL = "stop"
 _AXIS_WORDS = (("backward", "forward"), ("right", "left"), ("down", "up"))
 
 

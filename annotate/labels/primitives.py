@@ -13,11 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from annotate.labels.motion import CLOSE, MotionThresholds, direction_words, displacement_over_horizon
+from annotate.labels.motion import CLOSE, STILL, MotionThresholds, direction_words, displacement_over_horizon
 
-# ECoT's word for a hand that stays put over the horizon; LIBERO's `move` column uses it too, so
-# a row's `move` and its MOVE primitive never disagree ("close" would read as "close gripper").
-STILL = "stop"
 GRIPPER_SPEED = 5e-4  # metres of finger opening per step: below it the fingers are still
 GRIPPER_CHANGE = 0.004  # a closing or opening must change the opening by this much to count
 

@@ -24,7 +24,7 @@ import pyarrow.parquet as pq
 
 from annotate.shards.dataset import STAGING, data_files
 from annotate.shards.dataset_open import UnreadableDataset, info_problems, load_meta_json
-from annotate.labels.motion import PHRASES
+from annotate.labels.motion import PHRASES, STILL
 from annotate.resources import resource_dir
 from annotate.shards.schema import IMAGE_TYPE, frame_schema, json_schema
 from annotate.shards.validate_content import check_file_digests, check_images, check_stats
@@ -317,7 +317,7 @@ def _check_episode(table: pa.Table, where: str, expected_episode: int, next_inde
         if (move[moving] == "").any() or (move[~moving] != "").any() or (motion[~moving] != 0).any():
             problems.add("labels", f"{where}: move must be set exactly on moving steps ('' and motion [0, 0, 0] elsewhere)")
         words = set(move[moving].tolist())
-        unknown = words - set(PHRASES.tolist())
+        unknown = words - set(PHRASES.tolist()) - {STILL}
         if unknown:
             problems.add("labels", f"{where}: unknown direction words {sorted(unknown)}")
     if "thought" in cols and subtask is not None:
