@@ -122,6 +122,8 @@ def print_generate_summary(summary) -> None:  # type: ignore[no-untyped-def]
     """Counts per task and object count, success rates, throughput and time per simulated step."""
     from rich.table import Table
 
+    from annotate.progress import rate_text
+
     t = Table(title=f"generate -> {summary.out}", box=None)
     for col in ("task", "objs", "written", "tried", "failed", "success", "steps", "error cm"):
         t.add_column(col, justify="left" if col == "task" else "right", no_wrap=True)
@@ -133,7 +135,8 @@ def print_generate_summary(summary) -> None:  # type: ignore[no-untyped-def]
     console.print(t)
     kind = "rendered" if summary.images else "state-only"
     console.print(f"written {summary.written}/{summary.wanted} demos ({summary.kept} kept from an earlier run), "
-                  f"{summary.failures} failed seeds, {summary.elapsed_s:.1f} s: {summary.demos_per_s:.2f} demos/s, "
+                  f"{summary.failures} failed seeds, {summary.elapsed_s:.1f} s: "
+                  f"{rate_text(summary.written - summary.kept, summary.elapsed_s, 'demo')}, "
                   f"{summary.seconds_per_step * 1000:.1f} ms per {kind} step")
     for r in summary.failure_reasons[:10]:
         console.print(f"  [yellow]failed[/] {r['task']} {r['num_objects']} objects, seed {r['seed']}: {r['reason']}")
