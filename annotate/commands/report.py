@@ -7,19 +7,20 @@ from typing import Annotated, Optional
 
 import typer
 
+from annotate.commands.help import epilog
+
 from annotate.commands.common import console, fail
 
-REPORT_EPILOG = (
-    "Examples:\n\n"
-    "  annotate report runs/cs3000                      # -> runs/cs3000.report.html\n\n"
-    "  annotate report runs/cs3000 --episodes 40 --out cs3000.html\n\n"
-    "  annotate report runs/libero --truth demos/       # score against libero generate's phases.json\n\n"
-    "The page embeds every plot and fetches nothing: open it from disk in any browser."
+REPORT_EPILOG = epilog(
+    ["annotate report runs/cs3000  # -> runs/cs3000.report.html",
+     "annotate report runs/cs3000 --episodes 40 --out cs3000.html",
+     "annotate report runs/libero --truth demos/  # score against libero generate's phases.json"],
+    "The page embeds every plot and fetches nothing: open it from disk in any browser.",
 )
 
 
 def report(
-    dataset: Annotated[Path, typer.Argument(help="A dataset folder written by annotate (e.g. runs/cs3000).", show_default=False)],
+    dataset: Annotated[Path, typer.Argument(metavar="DATASET", help="A dataset folder written by annotate (e.g. runs/cs3000).", show_default=False)],
     out: Annotated[Optional[Path], typer.Option("--out", "-o", help="The HTML file to write. Default: DATASET.report.html beside the dataset.")] = None,
     truth: Annotated[Optional[Path], typer.Option(help="Ground truth: a LIBERO phases.json (or a folder of them), a teleop "
                                                        "ground_truth.json, a ClevrSkills demo folder. Default: what the "
