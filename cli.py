@@ -1,7 +1,9 @@
 """The `annotate` command line (Typer): one sub-command per source, plus validate and viewers.
 
-Each sub-command lives in annotate/commands/<name>.py; this file only assembles them, so the
-console script `annotate` starts fast and a source's heavy imports load only when it runs.
+One sub-command per registered source (annotate/sources/__init__.py REGISTRY; each source's
+command lives in annotate/sources/<name>/command.py), the generators beneath their source, and the
+tools of annotate/commands/. This file only assembles them, so a new source needs no line here and
+a source's heavy imports load only when it runs.
 
 Exit status: 0 every episode was annotated (or the dataset is valid); 3 some episodes were
 rejected (listed in the summary and in meta/manifest.json); 2 a usage error (bad option,
@@ -16,14 +18,12 @@ from typing import Annotated
 import typer
 
 from annotate import __version__
-from annotate.commands.clevrskills_generate import EPILOG as GENERATE_EPILOG, generate
-from annotate.sources.clevrskills.command import clevrskills_app
-from annotate.sources.teleop.command import teleop_app
+from annotate.commands import GENERATORS, load_generator
 from annotate.commands.hyt import hyt_app
-from annotate.sources.libero.command import libero_app
 from annotate.commands.report import REPORT_EPILOG, report
 from annotate.commands.validate import validate
 from annotate.commands.view import VIEW_EPILOG, view
+from annotate.sources import REGISTRY, load_command
 
 app = typer.Typer(
     name="annotate",
@@ -45,11 +45,13 @@ app = typer.Typer(
         "Exit status: 0 all annotated / valid, 3 some episodes rejected, 2 usage error, 1 invalid dataset."
     ),
 )
-clevrskills_app.command("generate", epilog=GENERATE_EPILOG)(generate)
-app.add_typer(clevrskills_app, name="clevrskills")
-app.add_typer(teleop_app, name="teleop")
+for _name in REGISTRY:
+    _sub = load_command(_name)
+    if _name in GENERATORS:
+        _generate, _epilog = load_generator(_name)
+        _sub.command("generate", epilog=_epilog)(_generate)
+    app.add_typer(_sub, name=_name)
 app.add_typer(hyt_app, name="hyt")
-app.add_typer(libero_app, name="libero")
 app.command(epilog="Example:\n\n  annotate validate runs/cs3000")(validate)
 app.command(epilog=VIEW_EPILOG)(view)
 app.command(epilog=REPORT_EPILOG)(report)

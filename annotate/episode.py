@@ -29,16 +29,16 @@ class EpisodeRef:
     """A cheap handle on one source episode.
 
     `key` is stable across machines (the episode's path relative to the input root) and orders
-    the output; `group` and `num_objects` drive the stratified `--demos` subset; `signature`
-    (sizes and mtimes of its files) tells a resumed run whether a staged result is still current.
+    the output; `signature` (sizes and mtimes of its files) tells a resumed run whether a staged
+    result is still current; `stratum` holds one value per level of the source's `Strata`
+    (ClevrSkills: task group, object count; LIBERO: the task; teleop: none) for `--demos`.
     """
 
     source: str
     key: str
     path: Path
-    group: str
-    num_objects: int
     signature: str
+    stratum: tuple[Any, ...] = ()
 
 
 @dataclass(frozen=True)

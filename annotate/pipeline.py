@@ -15,7 +15,7 @@ import json
 import shutil
 import time
 import traceback
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
@@ -32,6 +32,7 @@ from annotate.shards.dataset import BUILDING, STAGING, DatasetSpec, Staging, ass
 from annotate.episode import AnnotatedEpisode, EpisodeError, EpisodeRef
 from annotate.shards.schema import frame_schema
 from annotate.shards.stats import episode_stats
+from annotate.sources.base import SourceSpec, Stage  # noqa: F401  (SourceSpec re-exported: older imports)
 from annotate.subset import composition
 from annotate.workers import DEFAULT_MAX_WORKER_MB, map_episodes, out_of_memory_reason
 
@@ -58,32 +59,6 @@ class OutputError(Exception):
         self.errno = exc.errno
         self.path = exc.filename or out
         super().__init__(f"cannot write {self.path} ({exc.strerror or exc})")
-
-
-@dataclass(frozen=True)
-class SourceSpec:
-    """A source as the pipeline sees it. `annotate` must be a module-level function (it is
-    shipped to worker processes) and `options` picklable."""
-
-    name: str
-    fps: float
-    robot_type: str
-    dims: dict[str, int]
-    feature_names: dict[str, list[str]]
-    episode_fields: list[str]
-    annotate: Callable[[EpisodeRef, Any], AnnotatedEpisode]
-    options: Any
-    options_dict: dict[str, Any]
-    with_images: bool
-    image_size: int | None
-    extra_fields: tuple[pa.Field, ...] = ()
-    # (height, width, channels) of pass-through image columns that are not --image-size squares.
-    image_shapes: dict[str, tuple[int, int, int]] = field(default_factory=dict)
-    # Episode fields whose values the manifest counts over the annotated episodes ("episode_counts").
-    counted_fields: tuple[str, ...] = ()
-
-    def schema(self) -> pa.Schema:
-        return frame_schema().arrow_schema(self.name, self.dims, self.with_images, self.extra_fields)
 
 
 @dataclass
@@ -213,6 +188,7 @@ def run(
     overwrite: bool = False,
     console: Console | None = None,
     progress: bool = True,
+    stages: Sequence[Stage] = (),
 ) -> RunSummary:
     start = time.perf_counter()
     console = console or Console(stderr=True)
@@ -225,7 +201,7 @@ def run(
         return _run_locked(spec, selected, out, keys, start, console, workers=workers, listed=listed,
                            listing_rejects=listing_rejects, selection=selection, input_path=input_path,
                            command=command, file_mb=file_mb, max_worker_mb=max_worker_mb, overwrite=overwrite,
-                           progress=progress)
+                           progress=progress, stages=stages)
     except KeyboardInterrupt:
         raise Interrupted(out, _staged(out, keys), len(keys)) from None
     except OSError as exc:
@@ -242,7 +218,7 @@ def _staged(out: Path, keys: list[str]) -> int:
 def _run_locked(spec: SourceSpec, selected: list[EpisodeRef], out: Path, keys: list[str], start: float,
                 console: Console, *, workers: int, listed: int, listing_rejects: list[dict[str, str]],
                 selection: dict[str, Any], input_path: Path, command: str, file_mb: float,
-                max_worker_mb: int | None, overwrite: bool, progress: bool) -> RunSummary:
+                max_worker_mb: int | None, overwrite: bool, progress: bool, stages: Sequence[Stage]) -> RunSummary:
     fingerprint = run_fingerprint(spec, keys, selection)
     with _exclusive(out):
         state = _check_out(out, fingerprint, overwrite)
@@ -266,6 +242,7 @@ def _run_locked(spec: SourceSpec, selected: list[EpisodeRef], out: Path, keys: l
             else:
                 pending.append(ref)
         resumed = len(sidecars)
+        _run_stages(stages, pending, console, progress)
         _map(spec, schema, out, pending, workers, max_worker_mb, sidecars, console, progress,
              total=len(selected), done=resumed)
 
@@ -288,7 +265,7 @@ def _run_locked(spec: SourceSpec, selected: list[EpisodeRef], out: Path, keys: l
             "command": command,
             "options": spec.options_dict,
             "fingerprint": fingerprint,
-            "selection": {**selection, "composition": composition(selected)},
+            "selection": {**selection, "composition": composition(selected, spec.strata), "strata": list(spec.strata.levels)},
             "counts": {"listed": listed, "selected": len(selected), "annotated": len(ok),
                        "rejected": len(rejects), "frames": frames},
             "rejects": rejects,
@@ -333,6 +310,24 @@ def _map(spec: SourceSpec, schema: pa.Schema, out: Path, pending: list[EpisodeRe
         staging = Staging(out)
         map_episodes(_work, pending, (spec, schema, out), workers=workers, max_mb=max_worker_mb, done=finished,
                      died=lambda ref, reason: _reject(staging, ref, str(ref.path), reason))
+
+
+STAGE_BATCH = 256  # episodes a stage maps before it reduces (bounds the results held in memory)
+
+
+def _run_stages(stages: Sequence[Stage], pending: list[EpisodeRef], console: Console, show: bool) -> None:
+    """Run the source's declared stages over the episodes still to annotate, batch by batch:
+    map each ref (None = skip it; its labelling reports why), then reduce the batch's results in
+    ref order. Only pending episodes: a resumed or complete run asks for nothing again."""
+    for stage in stages:
+        columns = [TextColumn(f"[bold]{stage.name}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn()]
+        with Progress(*columns, console=console, disable=not show, transient=False) as bar:
+            task = bar.add_task(stage.name, total=len(pending))
+            for start in range(0, len(pending), STAGE_BATCH):
+                batch = pending[start:start + STAGE_BATCH]
+                results = [stage.map(ref, stage.context) for ref in batch]
+                stage.reduce([r for r in results if r is not None])
+                bar.update(task, advance=len(batch))
 
 
 def _episode_counts(staging: Staging, keys: list[str], fields: tuple[str, ...]) -> dict[str, dict[str, int]]:

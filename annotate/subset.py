@@ -9,6 +9,10 @@ grows and break nesting), the selector builds one priority order of all episodes
 first N: the order interleaves strata so that every prefix keeps the target proportions as
 closely as integers allow, and within a stratum ranks episodes by a keyed hash of their stable
 key. Adding episodes to the input never reorders the ones already ranked within a stratum.
+
+The strata are the source's (`Source.strata`, values in `EpisodeRef.stratum`): ClevrSkills has
+task group x object count with the paper's 1:2:1, LIBERO its tasks, teleop none; nothing here
+knows a source.
 """
 
 from __future__ import annotations
@@ -16,24 +20,28 @@ from __future__ import annotations
 import hashlib
 import re
 from collections import defaultdict
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 from annotate.episode import EpisodeRef
-
-# The paper's shares of 2 / 3 / 4 objects within a task group; other counts weigh like 2 and 4.
-OBJECT_WEIGHTS = {2: 1.0, 3: 2.0, 4: 1.0}
 
 
 class SubsetTooLarge(ValueError):
     pass
 
 
-@dataclass(frozen=True, order=True)
-class Stratum:
-    group: str
-    num_objects: int
+@dataclass(frozen=True)
+class Strata:
+    """How a source's episodes are stratified for `--demos`: one level per entry of
+    `EpisodeRef.stratum`, outermost first, each with weights per value (missing: 1.0).
+    `Strata()` is unstratified: the order is the keyed hash alone."""
+
+    levels: tuple[str, ...] = ()
+    weights: tuple[Mapping[Any, float], ...] = ()
+
+    def weight(self, level: int, value: Any) -> float:
+        return self.weights[level].get(value, 1.0) if level < len(self.weights) else 1.0
 
 
 def _rank(seed: int, key: str) -> str:
@@ -58,36 +66,33 @@ def _interleave(weights: dict[Any, float], sizes: dict[Any, int]) -> list[Any]:
     return out
 
 
-def priority_order(refs: Sequence[EpisodeRef], seed: int = 0) -> list[EpisodeRef]:
+def priority_order(refs: Sequence[EpisodeRef], seed: int = 0, strata: Strata = Strata()) -> list[EpisodeRef]:
     """All episodes in the order `--demos` takes them: the first N are the N-subset.
 
-    Two levels, as the paper subsamples: task groups take equal turns, and within a group the
-    object counts take turns by their weights, so group totals differ by at most one and a
-    group's split is within one episode of 25 / 50 / 25 for every N.
+    Level by level, as the paper subsamples ClevrSkills: the values of the outer level take turns
+    by their weights (task groups: equal turns), and inside each value the next level does the
+    same (object counts 1:2:1), so every prefix keeps each level's shares within one episode.
     """
-    strata: dict[Stratum, list[EpisodeRef]] = defaultdict(list)
+    return _order(list(refs), 0, seed, strata)
+
+
+def _order(refs: list[EpisodeRef], level: int, seed: int, strata: Strata) -> list[EpisodeRef]:
+    if level >= len(strata.levels):
+        return sorted(refs, key=lambda r: _rank(seed, r.key))
+    parts: dict[Any, list[EpisodeRef]] = defaultdict(list)
     for ref in refs:
-        strata[Stratum(ref.group, ref.num_objects)].append(ref)
-    for members in strata.values():
-        members.sort(key=lambda r: _rank(seed, r.key))
-    groups = sorted({s.group for s in strata})
-    within: dict[str, list[Stratum]] = {}
-    for g in groups:
-        inside = {s: OBJECT_WEIGHTS.get(s.num_objects, 1.0) for s in strata if s.group == g}
-        within[g] = _interleave(inside, {s: len(strata[s]) for s in inside})
-    group_turns = _interleave({g: 1.0 for g in groups}, {g: len(within[g]) for g in groups})
-    position = {g: 0 for g in groups}
-    taken = {s: 0 for s in strata}
-    order: list[EpisodeRef] = []
-    for g in group_turns:
-        stratum = within[g][position[g]]
-        position[g] += 1
-        order.append(strata[stratum][taken[stratum]])
-        taken[stratum] += 1
-    return order
+        parts[ref.stratum[level]].append(ref)
+    inner = {v: _order(members, level + 1, seed, strata) for v, members in parts.items()}
+    turns = _interleave({v: strata.weight(level, v) for v in parts}, {v: len(m) for v, m in inner.items()})
+    taken = dict.fromkeys(parts, 0)
+    out: list[EpisodeRef] = []
+    for v in turns:
+        out.append(inner[v][taken[v]])
+        taken[v] += 1
+    return out
 
 
-def select(refs: Sequence[EpisodeRef], demos: int | None, seed: int = 0) -> list[EpisodeRef]:
+def select(refs: Sequence[EpisodeRef], demos: int | None, seed: int = 0, strata: Strata = Strata()) -> list[EpisodeRef]:
     """The `--demos` subset (all episodes when demos is None), in key order for the output."""
     if demos is None:
         return sorted(refs, key=lambda r: natural_key(r.key))
@@ -95,7 +100,7 @@ def select(refs: Sequence[EpisodeRef], demos: int | None, seed: int = 0) -> list
         raise SubsetTooLarge(f"--demos must be positive, got {demos}")
     if demos > len(refs):
         raise SubsetTooLarge(f"--demos {demos} exceeds the {len(refs)} usable episodes in the input")
-    chosen = priority_order(refs, seed)[:demos]
+    chosen = priority_order(refs, seed, strata)[:demos]
     return sorted(chosen, key=lambda r: natural_key(r.key))
 
 
@@ -104,9 +109,18 @@ def natural_key(key: str) -> tuple:
     return tuple(int(p) if p.isdigit() else p for p in re.split(r"(\d+)", key))
 
 
-def composition(refs: Sequence[EpisodeRef]) -> dict[str, dict[str, int]]:
-    """{group: {num_objects: count}} of a set of episodes, for summaries and the manifest."""
-    out: dict[str, dict[str, int]] = defaultdict(lambda: defaultdict(int))
+def composition(refs: Sequence[EpisodeRef], strata: Strata = Strata()) -> dict[str, Any]:
+    """The counts of a set of episodes nested by the strata's levels ({group: {num_objects: n}}
+    for ClevrSkills), or {"all": n} when the source has none; for summaries and the manifest."""
+    if not strata.levels:
+        return {"all": len(refs)}
+    return _nest(list(refs), 0, len(strata.levels))
+
+
+def _nest(refs: list[EpisodeRef], level: int, depth: int) -> Any:
+    if level == depth:
+        return len(refs)
+    parts: dict[str, list[EpisodeRef]] = defaultdict(list)
     for r in refs:
-        out[r.group][str(r.num_objects)] += 1
-    return {g: dict(sorted(c.items())) for g, c in sorted(out.items())}
+        parts[str(r.stratum[level])].append(r)
+    return {v: _nest(parts[v], level + 1, depth) for v in sorted(parts)}

@@ -1,4 +1,6 @@
-"""What every `annotate` sub-command shares: the console, usage errors, defaults."""
+"""What every `annotate` sub-command shares: the console, usage errors, defaults, and the one
+body of every source's annotate command (`annotate_command`), so a source's command declares only
+its own options."""
 
 from __future__ import annotations
 
@@ -7,18 +9,20 @@ import math
 import os
 import shlex
 import sys
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from enum import Enum
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 from rich.console import Console
 
 if TYPE_CHECKING:
     from annotate.episode import EpisodeRef
-    from annotate.pipeline import OutputError, RunSummary, SourceSpec
+    from annotate.pipeline import OutputError, RunSummary
+    from annotate.sources.base import Listing, SourceSpec, Stage
+    from annotate.subset import Strata
 
 console = Console(stderr=True)
 
@@ -91,12 +95,14 @@ def no_episodes(input_path: Path, what: str, listing_rejects: list[dict[str, str
     fail(f"no usable {what} under {input_path}{example}")
 
 
-def select_or_fail(refs: list[EpisodeRef], demos: int | None, seed: int, input_path: Path) -> list[EpisodeRef]:
-    """The --demos subset, or a usage error saying how many episodes the input holds."""
-    from annotate.subset import SubsetTooLarge, select
+def select_or_fail(refs: list[EpisodeRef], demos: int | None, seed: int, input_path: Path,
+                   strata: Strata | None = None) -> list[EpisodeRef]:
+    """The --demos subset (stratified by the source's strata), or a usage error saying how many
+    episodes the input holds."""
+    from annotate.subset import Strata, SubsetTooLarge, select
 
     try:
-        return select(refs, demos, seed)
+        return select(refs, demos, seed, strata or Strata())
     except SubsetTooLarge as exc:
         fail(f"{exc} under {input_path}")
         raise  # unreachable: fail() exits
@@ -105,7 +111,7 @@ def select_or_fail(refs: list[EpisodeRef], demos: int | None, seed: int, input_p
 def run_or_fail(spec: SourceSpec, selected: list[EpisodeRef], *, refs: list[EpisodeRef],
                 listing_rejects: list[dict[str, str]], input_path: Path, out_path: Path, demos: int | None,
                 seed: int, workers: int, file_mb: float, overwrite: bool, quiet: bool,
-                max_worker_mb: int) -> RunSummary:
+                max_worker_mb: int, stages: tuple[Stage, ...] = ()) -> RunSummary:
     """Run the pipeline for a source command, print the summary, and return it (usage errors exit 2)."""
     from annotate.pipeline import Interrupted, OutputError, UsageError, print_summary, run
 
@@ -117,7 +123,7 @@ def run_or_fail(spec: SourceSpec, selected: list[EpisodeRef], *, refs: list[Epis
             spec, selected, out_path, workers=workers, listed=len(refs) + len(listing_rejects),
             listing_rejects=listing_rejects, selection={"demos": demos, "seed": seed}, input_path=input_path,
             command=shlex.join(["annotate", *sys.argv[1:]]), file_mb=file_mb, overwrite=overwrite,
-            max_worker_mb=max_worker_mb or None, console=console, progress=not quiet,
+            max_worker_mb=max_worker_mb or None, console=console, progress=not quiet, stages=tuple(stages),
         )
     except UsageError as exc:
         fail(str(exc))
@@ -129,6 +135,40 @@ def run_or_fail(spec: SourceSpec, selected: list[EpisodeRef], *, refs: list[Epis
         output_failed(exc)
         raise
     print_summary(summary, console)
+    return summary
+
+
+def annotate_command(name: str, *, input_path: Path, out_path: Path, settings: dict[str, Any], demos: int | None,
+                     seed: int, workers: int, file_mb: float, overwrite: bool, quiet: bool, max_worker_mb: int,
+                     on_options: Callable[[Any, Listing], None] | None = None) -> RunSummary:
+    """The body every source command shares: list -> select (the source's strata) -> options ->
+    the source's stages and the run -> the summary. `settings` are the source's own options, as its
+    `make_options` reads them; `on_options` prints source notes once the options are known.
+    Usage errors exit 2 with what to do; returns the summary (its exit_code: 0, or 3 with rejects)."""
+    from annotate.sources import get_source
+
+    check_run_options(workers, file_mb, demos)
+    try:
+        source = get_source(name)
+        with listing_interruptible(input_path):
+            listing = source.list_episodes(input_path, settings)
+    except (ValueError, FileNotFoundError, ImportError) as exc:
+        fail(str(exc))
+        raise  # unreachable: fail() exits
+    if not listing.refs:
+        no_episodes(input_path, listing.found, listing.rejects)
+    selected = select_or_fail(listing.refs, demos, seed, input_path, source.strata)
+    try:
+        options = source.make_options(listing, selected, settings)
+    except ValueError as exc:
+        fail(f"{input_path}: {exc}")
+        raise
+    if on_options is not None:
+        on_options(options, listing)
+    summary = run_or_fail(source.spec(options), selected, refs=listing.refs, listing_rejects=listing.rejects,
+                          input_path=input_path, out_path=out_path, demos=demos, seed=seed, workers=workers,
+                          file_mb=file_mb, overwrite=overwrite, quiet=quiet, max_worker_mb=max_worker_mb,
+                          stages=tuple(source.stages(options)))
     return summary
 
 

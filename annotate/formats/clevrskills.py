@@ -43,6 +43,19 @@ VACUUM_READY = "agent/vacuum_ready.npy"
 BASE_VIDEO = "image/base_camera/rgb.mp4"
 REQUIRED = (ACTIONS, SUCCESS, INFO, EP_INFO, TRACE, EE_POSE, VACUUM_ON, VACUUM_GRASPING, VACUUM_READY)
 
+# The task groups HyT trained on, the folder names ClevrSkills (and our generator) gives them, the
+# names a reader recognises in folder names, and the paper's shares of 2 / 3 / 4 objects within a
+# group (1:2:1; other counts weigh like 2 and 4). Defined here, where the reader, the generator
+# and the synthetic recorder all import them without a cycle.
+GROUPS = ("place-next-to", "place-on-top", "stack-tower")
+GROUP_FOLDERS = {"place-next-to": "place_next_to", "place-on-top": "place_on_top", "stack-tower": "single_stack"}
+GROUP_ALIASES = {
+    "place-next-to": ("placenextto", "placeat", "nextto"),
+    "place-on-top": ("placeontop", "ontop"),
+    "stack-tower": ("singlestack", "stacktower", "stack"),
+}
+PAPER_OBJECT_WEIGHTS = {2: 1.0, 3: 2.0, 4: 1.0}
+
 
 @dataclass
 class NativeEpisode:

@@ -20,12 +20,31 @@ from typing import Any, Sequence
 import numpy as np
 
 from annotate.episode import EpisodeError
+from annotate.shards.schema import FieldSpec
 
 BOX_COLUMNS = ("visible_objects_json", "object_boxes", "object_visible")
 POSITION_COLUMNS = ("object_in_scene", "object_positions")
 # Slots per dataset: LeRobot stores every slot on every row, so an input that names ever more
 # objects would grow every row of every episode.
 MAX_DATASET_OBJECTS = 256
+
+
+# The frame columns of the object layout, declared once for every source that writes them (each
+# lists them in its frame_columns.py; ClevrSkills marks the box columns needs_images).
+BOX_FIELDS: tuple[FieldSpec, ...] = (
+    FieldSpec("visible_objects_json", "string",
+              description="Every object visible in observation.images.base with its box, as JSON: [{\"name\": ..., \"bbox\": [x1, y1, x2, y2]}, ...] (inclusive pixel indices in that image's orientation), named as in the dataset's object list (LIBERO: the task's BDDL, akita_black_bowl_1, plate_1, ...), in the episode's object order; '[]' when none is visible. The same boxes as object_boxes / object_visible, for readers that want only this episode's objects. LIBERO default: tight boxes of the visible pixels of a segmentation render of the replayed state; --boxes projection: projected geom boxes (looser, ignores occlusion). ClevrSkills: its projected mesh boxes (extra/actor_mesh_bbox/base_camera) scaled to --image-size, visible where the box overlaps the frame; only with --images jpeg."),
+    FieldSpec("object_boxes", "int64[num_objects,4]",
+              description="Per object of the dataset's object list (meta/info.json names), its box [x1, y1, x2, y2] in observation.images.base (inclusive pixel indices); [0, 0, 0, 0] where object_visible is false."),
+    FieldSpec("object_visible", "bool[num_objects]",
+              description="Per object of the dataset's object list, whether it is visible in observation.images.base at this step (then object_boxes holds its box)."),
+)
+POSITION_FIELDS: tuple[FieldSpec, ...] = (
+    FieldSpec("object_in_scene", "bool[num_objects]",
+              description="Per object of the dataset's object list, whether the episode's scene has it (LIBERO: the task's BDDL objects and fixtures, the table aside; ClevrSkills: its actors, when extra/actors.npy gives their positions)."),
+    FieldSpec("object_positions", "float32[num_objects,3]",
+              description="Per object of the dataset's object list, the world position [x, y, z] (metres) at this step (LIBERO: of its root body, from the replayed state; ClevrSkills: the actor's pose in extra/actors.npy); [0, 0, 0] where object_in_scene is false."),
+)
 
 
 def object_slots(names: Sequence[str], objects: Sequence[str], path: Path) -> np.ndarray:

@@ -1,8 +1,9 @@
 """The versioned frame schema (schemas/frame.json) turned into Arrow, LeRobot and HF features.
 
-The schema is data, not code: every column, its type and its meaning are written once in
-schemas/frame.json, and the writer, the validator and the docs all read it from there. A
-dataset's Arrow schema is that file resolved for one source (its columns, its state/action
+The schema is data, not code: every column, its type and its meaning are written once, the
+columns every source writes in schemas/frame.json and each source's own in its
+sources/<name>/frame_columns.py, and the writer, the validator and the docs all read them from
+there. A dataset's Arrow schema is those resolved for one source (its columns, its state/action
 dimensions, whether images were written), never inferred from the first row.
 """
 
@@ -36,16 +37,16 @@ _SHAPED_RE = re.compile(r"^(\w+)\[(\w+)(?:,(\w+))?\]$")
 
 @dataclass(frozen=True)
 class FieldSpec:
+    """One frame column: frame.json's common ones, or a source's own (its frame_columns.py).
+    `optional` image columns are absent with --images none; `needs_images` columns are written
+    only when the source stores images (ClevrSkills' boxes come from its image projection)."""
+
     name: str
     type: str
-    nullable: bool
-    sources: tuple[str, ...]
-    optional: bool
-    description: str
-    needs_images: tuple[str, ...] = ()  # sources that write the column only with images
-
-    def applies_to(self, source: str) -> bool:
-        return "*" in self.sources or source in self.sources
+    nullable: bool = False
+    optional: bool = False
+    description: str = ""
+    needs_images: bool = False
 
 
 @dataclass(frozen=True)
@@ -61,28 +62,30 @@ class FrameSchema:
 
     def arrow_schema(
         self,
-        source: str,
         dims: dict[str, int],
         with_images: bool,
+        columns: tuple[FieldSpec, ...] = (),
         extra_fields: tuple[pa.Field, ...] = (),
     ) -> pa.Schema:
-        """The Arrow schema of one dataset's frame rows (fields in the order of schemas/frame.json).
+        """The Arrow schema of one dataset's frame rows: image columns first (the common base
+        camera, then the source's), then the common columns in frame.json's order, then the
+        source's own `columns`, then `extra_fields` (pass-through columns of the input).
 
-        `dims` resolves named dimensions (state_dim, action_dim); `extra_fields` are a source's
-        own pass-through columns (a LeRobot input's extra features), appended after ours.
+        `dims` resolves named dimensions (state_dim, action_dim, num_objects).
         """
-        out = []
-        for spec in self.fields:
-            if not spec.applies_to(source) or (spec.optional and not with_images and spec.type == "image"):
-                continue
-            if not with_images and source in spec.needs_images:
-                continue
-            # Every Parquet field is declared nullable, as Hugging Face datasets and LeRobot write
-            # them (datasets only honours the stored features when the fields match its own);
-            # the schema's `nullable: false` is enforced by `annotate validate` instead.
-            out.append(pa.field(spec.name, arrow_type(spec.type, dims)))
-        names = {f.name for f in out}
-        clash = [f.name for f in extra_fields if f.name in names]
+        specs = (*self.fields, *columns)
+        names = [f.name for f in specs]
+        twice = sorted({n for n in names if names.count(n) > 1})
+        if twice:
+            raise ValueError(f"source columns {twice} are declared twice (frame.json already has them, or the source lists them twice)")
+        kept = [f for f in specs if with_images or not (f.needs_images or (f.optional and f.type == "image"))]
+        ordered = [f for f in kept if f.type == "image"] + [f for f in kept if f.type != "image"]
+        # Every Parquet field is declared nullable, as Hugging Face datasets and LeRobot write
+        # them (datasets only honours the stored features when the fields match its own);
+        # the schema's `nullable: false` is enforced by `annotate validate` instead.
+        out = [pa.field(f.name, arrow_type(f.type, dims)) for f in ordered]
+        taken = {f.name for f in out}
+        clash = [f.name for f in extra_fields if f.name in taken]
         if clash:
             raise ValueError(f"source columns {clash} collide with annotation columns")
         return pa.schema(out + list(extra_fields), metadata={b"hyt_schema_version": self.version.encode()})
@@ -152,17 +155,15 @@ def is_numeric(t: pa.DataType) -> bool:
 
 @cache
 def frame_schema() -> FrameSchema:
-    """schemas/frame.json, parsed once."""
+    """schemas/frame.json (the columns every source writes), parsed once."""
     raw = json.loads((resource_dir("schemas") / "frame.json").read_text())
     fields = tuple(
         FieldSpec(
             name=f["name"],
             type=f["type"],
             nullable=bool(f["nullable"]),
-            sources=tuple(f["sources"]),
             optional=bool(f.get("optional", False)),
             description=f["description"],
-            needs_images=tuple(f.get("needs_images", ())),
         )
         for f in raw["fields"]
     )

@@ -26,13 +26,12 @@ from annotate.shards.dataset import STAGING, data_files
 from annotate.shards.dataset_open import UnreadableDataset, info_problems, load_meta_json
 from annotate.labels.motion import PHRASES
 from annotate.resources import resource_dir
-from annotate.shards.schema import IMAGE_TYPE, frame_schema, json_schema
+from annotate.shards.schema import IMAGE_TYPE, FieldSpec, frame_schema, json_schema
 from annotate.shards.validate_content import check_file_digests, check_images, check_stats
 
 MAX_PER_KIND = 10
 # Problems after which recomputing statistics per episode compares the wrong rows.
 _STRUCTURE = ("missing", "parquet", "layout", "totals", "episodes", "index")
-_REQUIRED = frozenset(f.name for f in frame_schema().fields if not f.nullable)
 
 
 class _Problems:
@@ -79,16 +78,33 @@ def _check_json_schema(path: Path, obj: dict[str, Any], name: str, problems: _Pr
         problems.add("json-schema", f"{path}: {where}: {err.message}")
 
 
+def source_columns(source: str) -> tuple[FieldSpec, ...]:
+    """The registered source's own frame columns; () for a source this install does not know
+    (its columns are then checked as pass-through features: types and shapes, not meanings)."""
+    from annotate.sources import UnknownSource, get_source
+
+    try:
+        return tuple(get_source(source).columns)
+    except (UnknownSource, ImportError):
+        return ()
+
+
+def required_columns(source: str) -> frozenset[str]:
+    """The columns of a dataset of `source` that may hold no null: frame.json's and the source's."""
+    return frozenset(f.name for f in (*frame_schema().fields, *source_columns(source)) if not f.nullable)
+
+
 def expected_schema(info: dict[str, Any]) -> tuple[pa.Schema, list[str]]:
-    """The frame schema a dataset should have, from its info.json, and the names of the source's
-    own pass-through features (declared in info.json, not in schemas/frame.json)."""
+    """The frame schema a dataset should have, from its info.json (the common columns of
+    schemas/frame.json plus the registered source's own), and the names of the source's
+    pass-through features (declared in info.json only)."""
     feats = info["features"]
     dims = {"state_dim": feats["observation.state"]["shape"][0], "action_dim": feats["action"]["shape"][0]}
     if "object_positions" in feats:  # the dataset's object list (LIBERO, ClevrSkills)
         dims["num_objects"] = feats["object_positions"]["shape"][0]
     source = info["hyt_annotate"]["source"]
     with_images = any(f.get("dtype") == "image" for f in feats.values())
-    schema = frame_schema().arrow_schema(source, dims, with_images)
+    schema = frame_schema().arrow_schema(dims, with_images, source_columns(source))
     known = set(schema.names)
     return schema, [n for n in feats if n not in known]
 
@@ -123,6 +139,7 @@ def validate_dataset(root: str | Path) -> list[str]:
         problems.add("schema", f"{root / 'meta/info.json'}: cannot resolve the frame schema ({exc})")
         return problems.result()
     fps = float(info["fps"])
+    required = required_columns(str(info["hyt_annotate"]["source"]))
     image_cols = [f.name for f in schema if f.type == IMAGE_TYPE]
     image_shape = {n: info["features"][n]["shape"] for n in image_cols}
 
@@ -167,7 +184,7 @@ def validate_dataset(root: str | Path) -> list[str]:
                 continue
             try:
                 next_index = _check_episode(table, where, episode_seen, next_index, fps, tasks, episodes_meta,
-                                            (chunk, file_index), image_shape, problems)
+                                            (chunk, file_index), image_shape, required, problems)
             except (TypeError, ValueError, pa.ArrowException) as exc:  # columns of the wrong type: see the schema findings
                 problems.add("values", f"{where}: values of an unexpected type, not checked further ({exc})")
                 next_index += len(table)
@@ -254,14 +271,15 @@ def _read_episodes_meta(root: Path, problems: _Problems) -> list[dict[str, Any]]
 
 def _check_episode(table: pa.Table, where: str, expected_episode: int, next_index: int, fps: float,
                    tasks: list[str] | None, episodes_meta: list[dict[str, Any]] | None,
-                   location: tuple[int, int], image_shape: dict[str, list[int]], problems: _Problems) -> int:
+                   location: tuple[int, int], image_shape: dict[str, list[int]], required: frozenset[str],
+                   problems: _Problems) -> int:
     n = len(table)
     if n == 0:
         problems.add("episode", f"{where}: empty row group")
         return next_index
     cols = set(table.column_names)
     for name in cols:
-        if name in _REQUIRED and table.column(name).null_count:
+        if name in required and table.column(name).null_count:
             problems.add("values", f"{where}: {name} has {table.column(name).null_count} nulls; the schema does not allow any")
 
     def col(name: str) -> np.ndarray | None:

@@ -28,7 +28,7 @@ from typing import Any
 
 from annotate import __version__
 from annotate.sim.maniskill.tasks import GROUPS
-from annotate.subset import OBJECT_WEIGHTS
+from annotate.formats.clevrskills import PAPER_OBJECT_WEIGHTS as OBJECT_WEIGHTS
 
 MANIFEST = "generate.json"  # one per task folder
 STAGING = ".staging"  # inside a task folder; hidden from `annotate clevrskills` (dot folders are skipped)

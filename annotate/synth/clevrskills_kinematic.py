@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from annotate.formats.clevrskills import NativeEpisode, write_episode
+from annotate.formats.clevrskills import GROUP_FOLDERS, NativeEpisode, write_episode
 
 COLORS = {
     "red": (200, 40, 40), "green": (40, 170, 60), "blue": (40, 70, 200), "yellow": (220, 200, 40),
@@ -31,7 +31,6 @@ NEUTRAL_Q = np.array([0.0, 1.0, 0.0, 0.0])  # tool z pointing down (ClevrSkills 
 MAX_STEP = 0.025  # metres per control step
 SIDES = {"left of": np.array([0.0, 1.0]), "right of": np.array([0.0, -1.0]),
          "in front of": np.array([1.0, 0.0]), "behind": np.array([-1.0, 0.0])}
-GROUP_FOLDERS = {"place-next-to": "place_next_to", "place-on-top": "place_on_top", "stack-tower": "single_stack"}
 
 
 @dataclass

@@ -15,10 +15,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from annotate.formats.clevrskills import GROUP_FOLDERS, GROUPS  # noqa: F401  (defined once there; re-exported)
 from annotate.sim.maniskill.shapes import COLORS, SHAPES
 
-GROUPS = ("place-next-to", "place-on-top", "stack-tower")
-GROUP_FOLDERS = {"place-next-to": "place_next_to", "place-on-top": "place_on_top", "stack-tower": "single_stack"}
 GROUP_CODES = {"place-next-to": 1, "place-on-top": 2, "stack-tower": 3}
 OBJECT_COUNTS = (2, 3, 4)
 # PlaceNextTo's directions (world frame, robot base behind the table facing +x).

@@ -7,16 +7,17 @@ from typing import Annotated, Optional
 
 import typer
 
-from annotate.commands.common import AxisCm, FileMb, Images, Overwrite, Quiet, SubsetSeed, check_run_options, listing_interruptible, default_workers, fail, no_episodes, run_or_fail, select_or_fail, MaxWorkerMb
+from annotate.commands.common import (AxisCm, FileMb, Images, MaxWorkerMb, Overwrite, Quiet, SubsetSeed, annotate_command,
+                                      check_run_options, default_workers, fail)
 from annotate.workers import DEFAULT_MAX_WORKER_MB
 
-clevrskills_app = typer.Typer(
+app = typer.Typer(
     help="Annotate ClevrSkills demos (native traj_* folders) with the oracle's subtasks and motion directions.",
     rich_markup_mode="rich",
 )
 
 
-@clevrskills_app.callback(
+@app.callback(
     invoke_without_command=True,
     epilog=(
         "Examples:\n\n"
@@ -48,31 +49,18 @@ def clevrskills(
         return
     from annotate.labels.motion import MotionThresholds
     from annotate.resources import resource_dir
-    from annotate.sources.clevrskills import source
 
     check_run_options(workers, file_mb, demos, **{"--close-cm": close_cm, "--axis-cm": axis_cm})
-    input_path = (input or resource_dir("data_samples") / "clevrskills").resolve()
-    out_path = (out or Path("annotations") / "clevrskills").resolve()
     if image_size < 16:
         fail("--image-size must be at least 16")
-    try:
-        thresholds = MotionThresholds(close_cm=close_cm, axis_cm=axis_cm)
-        with listing_interruptible(input_path):
-            refs, listing_rejects = source.list_episodes(input_path)
-    except (ValueError, FileNotFoundError) as exc:
-        fail(str(exc))
-    if not refs:
-        no_episodes(input_path, "traj_* episode folders", listing_rejects)
-    selected = select_or_fail(refs, demos, seed, input_path)
-    from annotate.sources.clevrskills.objects import dataset_objects
-
-    try:
-        objects = dataset_objects(selected)
-    except ValueError as exc:
-        fail(str(exc))
-    options = source.ClevrSkillsOptions(images=images.value, image_size=image_size, thresholds=thresholds, objects=objects)
-    summary = run_or_fail(source.source_spec(options), selected, refs=refs, listing_rejects=listing_rejects,
-                          input_path=input_path, out_path=out_path, demos=demos, seed=seed, workers=workers,
-                          file_mb=file_mb, overwrite=overwrite, quiet=quiet,
-                          max_worker_mb=max_worker_mb)
+    summary = annotate_command(
+        "clevrskills", input_path=(input or resource_dir("data_samples") / "clevrskills").resolve(),
+        out_path=(out or Path("annotations") / "clevrskills").resolve(),
+        settings={"images": images.value, "image_size": image_size,
+                  "thresholds": MotionThresholds(close_cm=close_cm, axis_cm=axis_cm)},
+        demos=demos, seed=seed, workers=workers, file_mb=file_mb, overwrite=overwrite, quiet=quiet,
+        max_worker_mb=max_worker_mb)
     raise typer.Exit(summary.exit_code)
+
+
+clevrskills_app = app  # the name cli.py used before the registry

@@ -11,7 +11,8 @@ import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -21,12 +22,12 @@ from annotate.labels.motion import MotionThresholds
 from annotate.labels.objects import feature_names as object_feature_names
 from annotate.formats import clevrskills as native
 from annotate.sources.clevrskills.objects import object_columns, video_size
+from annotate.sources.base import Listing, SourceSpec, Stage
+from annotate.sources.clevrskills.frame_columns import COLUMNS
 from annotate.sources.clevrskills.oracle import oracle_segments, resolve_placeholders
+from annotate.subset import Strata
 from annotate.thoughts.templates import render, step_labels, task_prompt
 from annotate.video import decode_frames, jpeg_bytes
-
-if TYPE_CHECKING:
-    from annotate.pipeline import SourceSpec
 
 NAME = "clevrskills"
 FPS = 20
@@ -35,12 +36,8 @@ STATE_NAMES = ["x", "y", "z", "qw", "qx", "qy", "qz", "vacuum_on", "vacuum_grasp
 ACTION_NAMES = ["dx", "dy", "dz", "drx", "dry", "drz", "vacuum"]
 EPISODE_FIELDS = ["source_key", "task_group", "num_objects", "success", "num_subtasks", "source_fingerprint", "prompt"]
 
-# Task groups HyT trained on, and the names ClevrSkills (and our generator) give their folders.
-_GROUP_ALIASES = {
-    "place-next-to": ("placenextto", "placeat", "nextto"),
-    "place-on-top": ("placeontop", "ontop"),
-    "stack-tower": ("singlestack", "stacktower", "stack"),
-}
+# --demos: task groups take equal turns, and within a group 2 / 3 / 4 objects take 1:2:1 (the paper).
+STRATA = Strata(("task_group", "num_objects"), ({}, native.PAPER_OBJECT_WEIGHTS))
 _NEXT_TO = re.compile(r"\b(left of|right of|in front of|behind|next to)\b", re.I)
 
 
@@ -61,7 +58,7 @@ def task_group(rel_parts: tuple[str, ...], prompt: str) -> str:
     """The task group from the folder names under the input root, else from the prompt."""
     for part in rel_parts:
         norm = re.sub(r"[^a-z]", "", part.lower())
-        for group, aliases in _GROUP_ALIASES.items():
+        for group, aliases in native.GROUP_ALIASES.items():
             if any(norm.startswith(a) for a in aliases):
                 return group
     if prompt.lower().startswith("stack"):
@@ -99,7 +96,7 @@ def list_episodes(root: Path) -> tuple[list[EpisodeRef], list[dict[str, str]]]:
                 rejects.append({"episode": key, "file": exc.file, "reason": exc.reason})
                 continue
             group = task_group(tuple(Path(key).parts[:-1]), resolve_placeholders(prompts[0]))
-            refs.append(EpisodeRef(NAME, key, folder, group, len(textures), native.signature(folder)))
+            refs.append(EpisodeRef(NAME, key, folder, native.signature(folder), (group, len(textures))))
         dirnames[:] = [d for d in dirnames if not d.startswith("traj_") and not d.startswith(".")]
     return refs, rejects
 
@@ -151,8 +148,8 @@ def annotate_episode(ref: EpisodeRef, options: ClevrSkillsOptions) -> AnnotatedE
                                   options.image_size if options.images == "jpeg" else None, options.objects))
     episode = {
         "source_key": ref.key,
-        "task_group": ref.group,
-        "num_objects": ref.num_objects,
+        "task_group": ref.stratum[0],
+        "num_objects": ref.stratum[1],
         "success": bool(ep.success[-1]),
         "num_subtasks": len(segments),
         "source_fingerprint": native.fingerprint(folder),
@@ -179,10 +176,8 @@ def _base_frames(folder: Path, num_steps: int, size: int) -> list[bytes]:
     return frames
 
 
-def source_spec(options: ClevrSkillsOptions) -> "SourceSpec":
+def source_spec(options: ClevrSkillsOptions) -> SourceSpec:
     """How the pipeline runs this source with these options."""
-    from annotate.pipeline import SourceSpec
-
     with_images = options.images == "jpeg"
     return SourceSpec(
         name=NAME, fps=FPS, robot_type=ROBOT_TYPE,
@@ -191,5 +186,36 @@ def source_spec(options: ClevrSkillsOptions) -> "SourceSpec":
                        **object_feature_names(options.objects, with_boxes=with_images)},
         episode_fields=EPISODE_FIELDS, annotate=annotate_episode, options=options,
         options_dict=options.as_dict(), with_images=with_images,
-        image_size=options.image_size if with_images else None,
+        image_size=options.image_size if with_images else None, columns=COLUMNS, strata=STRATA,
     )
+
+
+class ClevrSkillsSource:
+    """ClevrSkills on the source contract (annotate.sources.base.Source)."""
+
+    name = NAME
+    columns = COLUMNS
+    strata = STRATA
+
+    def list_episodes(self, input: Path, settings: Mapping[str, Any]) -> Listing:
+        refs, rejects = list_episodes(input)
+        return Listing(refs, rejects, "traj_* episode folders")
+
+    def make_options(self, listing: Listing, selected: list[EpisodeRef], settings: Mapping[str, Any]) -> ClevrSkillsOptions:
+        """settings: images, image_size, thresholds. The object list is the selected demos'."""
+        from annotate.sources.clevrskills.objects import dataset_objects
+
+        return ClevrSkillsOptions(images=settings["images"], image_size=settings["image_size"],
+                                  thresholds=settings["thresholds"], objects=dataset_objects(selected))
+
+    def spec(self, options: ClevrSkillsOptions) -> SourceSpec:
+        return source_spec(options)
+
+    def annotate_episode(self, ref: EpisodeRef, options: ClevrSkillsOptions) -> AnnotatedEpisode:
+        return annotate_episode(ref, options)
+
+    def stages(self, options: ClevrSkillsOptions) -> Sequence[Stage]:
+        return ()
+
+
+SOURCE = ClevrSkillsSource()

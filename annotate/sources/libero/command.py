@@ -8,13 +8,14 @@ from typing import Annotated, Optional
 
 import typer
 
-from annotate.commands.common import AxisCm, FileMb, Images, Overwrite, Quiet, SubsetSeed, check_run_options, console, default_workers, listing_interruptible, fail, no_episodes, run_or_fail, select_or_fail, MaxWorkerMb
+from annotate.commands.common import (AxisCm, FileMb, Images, MaxWorkerMb, Overwrite, Quiet, SubsetSeed, annotate_command,
+                                      check_run_options, console, default_workers, fail)
 from annotate.workers import DEFAULT_MAX_WORKER_MB
 from annotate.plan.llm.cli_options import (LLM, LLMBackend, LLMCache, LLMConcurrency, LLMContextTokens, LLMMaxAttempts,
                                       LLMRetries, LLMTimeout, LLMUrl)
 from annotate.sources.libero.orientation import Orientation
 
-libero_app = typer.Typer(
+app = typer.Typer(
     help="Annotate LIBERO demos (robomimic-style HDF5, original or OpenVLA variant) with the HyT paper's CoT.",
     rich_markup_mode="rich",
 )
@@ -30,7 +31,7 @@ class Variant(str, Enum):
     openvla = "openvla"
 
 
-@libero_app.callback(
+@app.callback(
     invoke_without_command=True,
     epilog=(
         "Examples:\n\n"
@@ -83,46 +84,21 @@ def libero(
         return
     from annotate.labels.motion import MotionThresholds
     from annotate.resources import resource_dir
-    from annotate.sources.libero import source
 
     if llm is not None and llm.strip().lower() == "none":
         llm = None  # the grounded planner, as without --llm
     check_run_options(workers, file_mb, demos, **{"--close-cm": close_cm, "--axis-cm": axis_cm})
     if motion_horizon < 1:
         fail("--motion-horizon must be at least 1")
-    input_path = (input or resource_dir("data_samples") / "libero").resolve()
-    out_path = (out or Path("annotations") / "libero").resolve()
-    try:
-        thresholds = MotionThresholds(close_cm=close_cm, axis_cm=axis_cm)
-        if suite is not None:
-            from annotate.sources.libero.tasks import suites
+    if suite is not None:
+        from annotate.sources.libero.tasks import suites
 
-            if suite not in suites():
-                fail(f"--suite {suite!r} is not a LIBERO suite; known: libero_spatial, libero_object, libero_goal, libero_10, libero_90, ...")
-        with listing_interruptible(input_path):
-            refs, listing_rejects, sizes = source.list_episodes(input_path, suite)
-    except (ValueError, FileNotFoundError, ImportError) as exc:
-        fail(str(exc))
-    if not refs:
-        no_episodes(input_path, "LIBERO demo files (*.hdf5)", listing_rejects)
-    if images is Images.jpeg and not sizes:
-        fail(f"the demos under {input_path} store no obs/agentview_rgb frames; use --images none for labels only")
-    image_size = int(max(sizes, key=lambda s: sizes[s])) if sizes else 128
-    selected = select_or_fail(refs, demos, seed, input_path)
-    try:
-        objects = source.dataset_objects(selected, suite)
-    except ValueError as exc:
-        fail(str(exc))
-    options = source.LiberoOptions(images=images.value, orientation=image_orientation, boxes=boxes.value,
-                                   horizon=motion_horizon, thresholds=thresholds, image_size=image_size, suite=suite,
-                                   objects=objects)
+        if suite not in suites():
+            fail(f"--suite {suite!r} is not a LIBERO suite; known: libero_spatial, libero_object, libero_goal, libero_10, libero_90, ...")
     planner = None
     if llm is not None:
-        from dataclasses import replace
-
-        from annotate.plan.llm import LLMSetupError, planner_from_options
         from annotate.plan.grounded import grounded_plan
-        from annotate.sources.libero.stages import plan_ahead
+        from annotate.plan.llm import LLMSetupError, planner_from_options
 
         try:
             planner = planner_from_options(
@@ -131,13 +107,16 @@ def libero(
                 llm_max_attempts=llm_max_attempts, llm_context_tokens=llm_context_tokens)
         except LLMSetupError as exc:
             fail(str(exc))
-        options = replace(options, planner=planner)
-        if not _already_complete(out_path, source.source_spec(options), selected, demos, seed):
-            plan_ahead(planner, selected, options, console, show=not quiet)
-    summary = run_or_fail(source.source_spec(options), selected, refs=refs, listing_rejects=listing_rejects,
-                          input_path=input_path, out_path=out_path, demos=demos, seed=seed, workers=workers,
-                          file_mb=file_mb, overwrite=overwrite, quiet=quiet,
-                          max_worker_mb=max_worker_mb)
+    out_path = (out or Path("annotations") / "libero").resolve()
+    # With --llm the source declares the plan-ahead stage: every pending episode is planned
+    # together (--llm-concurrency in flight) before labelling, which then finds the plans cached.
+    summary = annotate_command(
+        "libero", input_path=(input or resource_dir("data_samples") / "libero").resolve(), out_path=out_path,
+        settings={"suite": suite, "images": images.value, "orientation": image_orientation, "boxes": boxes.value,
+                  "horizon": motion_horizon, "thresholds": MotionThresholds(close_cm=close_cm, axis_cm=axis_cm),
+                  "planner": planner},
+        demos=demos, seed=seed, workers=workers, file_mb=file_mb, overwrite=overwrite, quiet=quiet,
+        max_worker_mb=max_worker_mb)
     _print_layouts(out_path)
     if planner is not None:
         st = planner.stats
@@ -160,18 +139,7 @@ def _print_layouts(out: Path) -> None:
                       f"obs_before_action: OpenVLA's files; per episode: hyt/libero_alignment)")
 
 
-def _already_complete(out: Path, spec, selected, demos, seed) -> bool:
-    """True when --out already holds this exact dataset (then nothing needs planning)."""
-    from annotate.shards.dataset import read_manifest
-    from annotate.pipeline import run_fingerprint
-
-    manifest = read_manifest(out)
-    keys = [r.key for r in selected]
-    return bool(manifest and manifest.get("complete")
-                and manifest.get("fingerprint") == run_fingerprint(spec, keys, {"demos": demos, "seed": seed}))
-
-
-@libero_app.command(
+@app.command(
     epilog=(
         "Examples:\n\n"
         "  annotate libero generate --suite libero_spatial --task 0 --demos 5 --out demos/\n\n"
@@ -218,3 +186,6 @@ def generate(
     console.print(f"wrote {report.kept} demo(s) to {report.file}\n  phases and simulator truth: {report.phases_file}\n"
                   f"  {report.attempts} attempt(s), {len(report.failed_inits)} failed, {report.steps} steps, {report.seconds:.0f} s")
     raise typer.Exit(0 if report.kept == demos else 3)
+
+
+libero_app = app  # the name cli.py used before the registry

@@ -21,7 +21,8 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -30,7 +31,10 @@ from annotate.episode import AnnotatedEpisode, EpisodeError, EpisodeRef, Segment
 from annotate.labels.motion import MotionThresholds
 from annotate.labels.objects import bounded_object_list, object_columns
 from annotate.labels.objects import feature_names as object_feature_names
+from annotate.sources.base import Listing, SourceSpec, Stage
 from annotate.sources.libero import alignment, tasks
+from annotate.sources.libero.frame_columns import COLUMNS
+from annotate.subset import Strata
 from annotate.thoughts import libero_cot as cot
 from annotate.formats import libero_hdf5 as hdf5
 from annotate.plan.grounded import GroundedPlanner
@@ -41,9 +45,6 @@ from annotate.labels.primitives import Primitives, finger_opening, motion_primit
 from annotate.thoughts.templates import task_prompt
 from annotate.video import jpeg_bytes
 
-if TYPE_CHECKING:
-    from annotate.pipeline import SourceSpec
-
 NAME = "libero"
 FPS = 20
 ROBOT_TYPE = "panda"
@@ -52,6 +53,8 @@ ACTION_NAMES = ["dx", "dy", "dz", "drx", "dry", "drz", "gripper"]
 EPISODE_FIELDS = ["source_key", "task_group", "num_objects", "success", "num_subtasks", "source_fingerprint",
                   "suite", "variant", "libero_alignment", *PROVENANCE_FIELDS, "planner"]
 COUNTED_FIELDS = ("libero_alignment",)
+# --demos: the tasks take equal turns (a task fixes its objects, so no level below it).
+STRATA = Strata(("task",))
 # Replayed and stored end-effector positions may differ by float noise; beyond this the states
 # belong to another model (wrong task or BDDL) and the labels would be wrong.
 EE_MISMATCH_M = 0.01
@@ -129,9 +132,8 @@ def list_episodes(root: Path, suite: str | None = None) -> tuple[list[EpisodeRef
             rejects.append({"episode": rel, "file": exc.file, "reason": exc.reason})
             continue
         sig = hdf5.signature(path)
-        n_objects = len(resolved.task.scene_objects)
         for demo in listing.demos:
-            refs.append(EpisodeRef(NAME, f"{rel}/{demo}", path, resolved.name, n_objects, f"{sig}-{demo}"))
+            refs.append(EpisodeRef(NAME, f"{rel}/{demo}", path, f"{sig}-{demo}", (resolved.name,)))
         if listing.image_size is not None:
             sizes[str(listing.image_size)] = sizes.get(str(listing.image_size), 0) + len(listing.demos)
     return refs, rejects, sizes
@@ -294,7 +296,8 @@ def annotated(ep: ReplayedEpisode, plan: Plan, options: LiberoOptions) -> Annota
     columns = _columns(ref, options, ep.resolved, ep.demo, ep.labels, ep.primitives, plan, segments)
     demo_key = ref.key.rsplit("/", 1)[-1]
     episode = {
-        "source_key": ref.key, "task_group": ref.group, "num_objects": ref.num_objects,
+        "source_key": ref.key, "task_group": ep.resolved.name,
+        "num_objects": len(ep.resolved.task.scene_objects),
         "success": bool(_success(ref.path, demo_key)), "num_subtasks": len(segments),
         "source_fingerprint": f"{hdf5.signature(ref.path)}:{demo_key}", "suite": ep.resolved.suite or "",
         "variant": ep.variant, "libero_alignment": ep.alignment.kind, **episode_provenance(plan),
@@ -376,9 +379,7 @@ def _state(demo: hdf5.Demo, labels: Any) -> np.ndarray:
     return np.concatenate([ee, ori, grip], axis=1)
 
 
-def source_spec(options: LiberoOptions) -> "SourceSpec":
-    from annotate.pipeline import SourceSpec
-
+def source_spec(options: LiberoOptions) -> SourceSpec:
     with_images = options.images == "jpeg"
     return SourceSpec(
         name=NAME, fps=FPS, robot_type=ROBOT_TYPE,
@@ -386,5 +387,45 @@ def source_spec(options: LiberoOptions) -> "SourceSpec":
         feature_names={"observation.state": STATE_NAMES, "action": ACTION_NAMES, "motion": ["dx", "dy", "dz"],
                        "gripper_pixel": ["u", "v"], **object_feature_names(options.objects, with_boxes=True)},
         episode_fields=EPISODE_FIELDS, counted_fields=COUNTED_FIELDS, annotate=annotate_episode, options=options, options_dict=options.as_dict(),
-        with_images=with_images, image_size=options.image_size if with_images else None,
+        with_images=with_images, image_size=options.image_size if with_images else None, columns=COLUMNS,
+        strata=STRATA,
     )
+
+
+class LiberoSource:
+    """LIBERO on the source contract (annotate.sources.base.Source)."""
+
+    name = NAME
+    columns = COLUMNS
+    strata = STRATA
+
+    def list_episodes(self, input: Path, settings: Mapping[str, Any]) -> Listing:
+        refs, rejects, sizes = list_episodes(input, settings.get("suite"))
+        return Listing(refs, rejects, "LIBERO demo files (*.hdf5)", {"image_sizes": sizes})
+
+    def make_options(self, listing: Listing, selected: list[EpisodeRef], settings: Mapping[str, Any]) -> LiberoOptions:
+        """settings: images, orientation, boxes, horizon, thresholds, suite and, with --llm, planner.
+        The image size is the one most demos store; the object list the selected tasks'."""
+        sizes = listing.facts["image_sizes"]
+        if settings["images"] == "jpeg" and not sizes:
+            raise ValueError("the demos store no obs/agentview_rgb frames; use --images none for labels only")
+        image_size = int(max(sizes, key=lambda s: sizes[s])) if sizes else 128
+        planner = {"planner": settings["planner"]} if settings.get("planner") is not None else {}
+        return LiberoOptions(images=settings["images"], orientation=settings["orientation"], boxes=settings["boxes"],
+                             horizon=settings["horizon"], thresholds=settings["thresholds"], image_size=image_size,
+                             suite=settings.get("suite"), objects=dataset_objects(selected, settings.get("suite")),
+                             **planner)
+
+    def spec(self, options: LiberoOptions) -> SourceSpec:
+        return source_spec(options)
+
+    def annotate_episode(self, ref: EpisodeRef, options: LiberoOptions) -> AnnotatedEpisode:
+        return annotate_episode(ref, options)
+
+    def stages(self, options: LiberoOptions) -> Sequence[Stage]:
+        from annotate.sources.libero.stages import stages
+
+        return stages(options)
+
+
+SOURCE = LiberoSource()

@@ -8,6 +8,10 @@ distances, which are the same either way), then asks for all plans together thro
 `LLMPlanner.plan_many`, which keeps `--llm-concurrency` requests in flight and caches every
 answer. The labelling pass that follows runs the same planner per episode and finds each of its
 requests in the cache: 0 model calls, and the same plans.
+
+The pass is declared as a `Stage` (`LiberoSource.stages`), so the pipeline runs it over the
+episodes still pending (a resumed or complete run plans nothing again) and can spread the
+replays over its workers; `plan_ahead` remains for callers outside a run.
 """
 
 from __future__ import annotations
@@ -21,6 +25,8 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from annotate.episode import EpisodeError, EpisodeRef
 from annotate.plan.llm.planner import LLMPlanner
 from annotate.plan.contract import PlanningInput
+from annotate.plan.grounded import GroundedPlanner
+from annotate.sources.base import Stage
 from annotate.sources.libero.source import LiberoOptions, replay_episode
 
 BATCH = 256  # episodes planned together (bounds the planning inputs held in memory)
@@ -50,3 +56,22 @@ def plan_ahead(planner: LLMPlanner, refs: Sequence[EpisodeRef], options: LiberoO
             bar.update(task, advance=len(refs[start:start + BATCH]), calls=planner.stats.model_calls,
                        hits=planner.stats.cache_hits)
     return planned
+
+
+def stages(options: LiberoOptions) -> tuple[Stage, ...]:
+    """The LLM plan-ahead pass when the planner is an LLM; nothing for the grounded planner (it
+    plans inside each episode's labelling at no cost)."""
+    if not isinstance(options.planner, LLMPlanner):
+        return ()
+    # The replay needs no planner: the grounded one keeps the context small and picklable for workers.
+    cheap = replace(options, images="none", boxes="projection", planner=GroundedPlanner())
+    return (Stage("plan with the LLM", plan_input, cheap, options.planner.plan_many),)
+
+
+def plan_input(ref: EpisodeRef, cheap: LiberoOptions) -> PlanningInput | None:
+    """One episode's planning input from a render-free replay; None when it cannot be replayed
+    (its labelling rejects it with the file and the reason)."""
+    try:
+        return replay_episode(ref, cheap).planning
+    except EpisodeError:
+        return None

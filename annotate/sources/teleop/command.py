@@ -9,7 +9,8 @@ from typing import Annotated, Optional
 
 import typer
 
-from annotate.commands.common import AxisCm, FileMb, Images, Overwrite, Quiet, SubsetSeed, console, check_number, check_run_options, listing_interruptible, default_workers, fail, no_episodes, run_or_fail, select_or_fail, MaxWorkerMb
+from annotate.commands.common import (AxisCm, FileMb, Images, MaxWorkerMb, Overwrite, Quiet, SubsetSeed, annotate_command,
+                                      check_number, check_run_options, console, default_workers, fail)
 from annotate.workers import DEFAULT_MAX_WORKER_MB
 
 SAMPLE_DATASETS = ("lerobot_v3", "plain")
@@ -25,13 +26,13 @@ class QuatOrder(str, Enum):
     wxyz = "wxyz"
 
 
-teleop_app = typer.Typer(
+app = typer.Typer(
     help="Annotate teleop pick-and-place demos (LeRobot v3.0 / v2.1 or plain recordings) with the paper's gripper keyframes.",
     rich_markup_mode="rich",
 )
 
 
-@teleop_app.callback(
+@app.callback(
     invoke_without_command=True,
     epilog=(
         "Examples:\n\n"
@@ -130,32 +131,27 @@ def teleop(
 def _annotate_one(input_path: Path, out_path: Path, specs: dict[str, str | None], settings: dict, *, demos: int | None,
                   seed: int, workers: int, file_mb: float, overwrite: bool, quiet: bool, max_worker_mb: int) -> int:
     """Annotate one input into one dataset; returns the exit status."""
-    from annotate.sources.teleop import source
-    from annotate.sources.teleop.columns import ColumnError
-    from annotate.sources.teleop.layout import LayoutError
     from annotate.sources.teleop.summary import filtered_counts, print_teleop_summary
 
-    try:
-        with listing_interruptible(input_path):
-            layout, refs, listing_rejects = source.open_input(input_path)
-    except LayoutError as exc:
-        fail(str(exc))
-    if not refs:
-        no_episodes(input_path, "episodes", listing_rejects)
-    try:
-        options = source.make_options(layout, specs, **settings)
-    except (ColumnError, ValueError) as exc:
-        fail(f"{input_path}: {exc}")
-    if layout.kind == "plain":
-        partial = [n for n in layout.schema.names if n not in layout.common and n not in options.columns.used()]
-        if partial:
-            console.print(f"[yellow]note[/]: columns not in every episode file are not passed through: {', '.join(partial)}")
-    if settings["images"] == "jpeg" and options.camera is None:
-        console.print(f"[yellow]note[/]: {input_path} has no camera; writing labels only")
-    selected = select_or_fail(refs, demos, seed, input_path)
-    summary = run_or_fail(source.source_spec(options), selected, refs=refs, listing_rejects=listing_rejects,
-                          input_path=input_path, out_path=out_path, demos=demos, seed=seed, workers=workers,
-                          file_mb=file_mb, overwrite=overwrite, quiet=quiet,
-                          max_worker_mb=max_worker_mb)
-    print_teleop_summary(filtered_counts(out_path), layout.kind, options, console)
+    seen: dict = {}
+
+    def notes(options, listing) -> None:
+        """What the user should know about the resolved columns before the run."""
+        layout = seen["layout"] = listing.facts["layout"]
+        seen["options"] = options
+        if layout.kind == "plain":
+            partial = [n for n in layout.schema.names if n not in layout.common and n not in options.columns.used()]
+            if partial:
+                console.print(f"[yellow]note[/]: columns not in every episode file are not passed through: {', '.join(partial)}")
+        if settings["images"] == "jpeg" and options.camera is None:
+            console.print(f"[yellow]note[/]: {input_path} has no camera; writing labels only")
+
+    summary = annotate_command(
+        "teleop", input_path=input_path, out_path=out_path, settings={**settings, "columns": specs}, demos=demos,
+        seed=seed, workers=workers, file_mb=file_mb, overwrite=overwrite, quiet=quiet, max_worker_mb=max_worker_mb,
+        on_options=notes)
+    print_teleop_summary(filtered_counts(out_path), seen["layout"].kind, seen["options"], console)
     return summary.exit_code
+
+
+teleop_app = app  # the name cli.py used before the registry

@@ -31,7 +31,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 import numpy as np
 import pyarrow as pa
@@ -40,7 +41,9 @@ from annotate import safe_io
 from annotate.episode import AnnotatedEpisode, EpisodeError, EpisodeRef, check_finite
 from annotate.labels.motion import MotionThresholds
 from annotate.shards.schema import IMAGE_TYPE, LEROBOT_LANGUAGE_COLUMNS, frame_schema, lerobot_type
+from annotate.sources.base import Listing, SourceSpec, Stage
 from annotate.sources.teleop import lerobot, plain
+from annotate.sources.teleop.frame_columns import COLUMNS
 from annotate.sources.teleop.actions import ACTION_NAMES, StillTolerance, filter_no_motion
 from annotate.sources.teleop.columns import Catalog, ColumnError, Pick, extract, resolve_role
 from annotate.sources.teleop.frames import image_bytes_to_jpeg, video_frames_at, video_frames_by_index
@@ -48,11 +51,9 @@ from annotate.sources.teleop.instruction import InstructionError, parse_instruct
 from annotate.sources.teleop.keyframes import GripperThresholds, KeyframeError, closure, find_keyframes, subtask_segments
 from annotate.sources.teleop.layout import LEROBOT_INDEX_COLUMNS, PLAIN, Camera, InputLayout, LayoutError, detect_kind
 from annotate.sources.teleop.resample import TimestampError, resample
+from annotate.subset import Strata
 from annotate.rotations import quat_to_rpy, wrap_angle
 from annotate.thoughts.templates import step_labels, task_prompt
-
-if TYPE_CHECKING:
-    from annotate.pipeline import SourceSpec
 
 NAME = "teleop"
 STATE_NAMES = ["x", "y", "z", "roll", "pitch", "yaw", "gripper"]
@@ -142,7 +143,8 @@ def parse_axes(axes: str) -> tuple[np.ndarray, np.ndarray]:
 
 
 def reserved_names() -> set[str]:
-    return {f.name for f in frame_schema().fields if f.applies_to(NAME)}
+    """Our column names: an input column of the same name is passed through as source.<name>."""
+    return {f.name for f in (*frame_schema().fields, *COLUMNS)}
 
 
 def _out_name(name: str, taken: set[str]) -> str:
@@ -237,10 +239,10 @@ def open_input(root: Path) -> tuple[InputLayout, list[EpisodeRef], list[dict[str
         layout, more = plain.open_layout(root, eps)
         rejects += more
         bad = {r["episode"] for r in more}
-        refs = [EpisodeRef(NAME, ep.key, ep.file, "teleop", 2, plain.signature(ep)) for ep in eps if ep.key not in bad]
+        refs = [EpisodeRef(NAME, ep.key, ep.file, plain.signature(ep)) for ep in eps if ep.key not in bad]
         return layout, refs, rejects
     layout = lerobot.open_layout(root, kind)
-    refs = [EpisodeRef(NAME, lerobot.episode_key(ep.index), ep.data_file, "teleop", 2, lerobot.signature(ep))
+    refs = [EpisodeRef(NAME, lerobot.episode_key(ep.index), ep.data_file, lerobot.signature(ep))
             for ep in lerobot.episodes(layout)]
     return layout, refs, lerobot.listing_rejects(layout)
 
@@ -497,10 +499,8 @@ def extra_fields(options: TeleopOptions) -> tuple[pa.Field, ...]:
     return tuple(pa.field(p.name, p.type) for p in options.passthrough)
 
 
-def source_spec(options: TeleopOptions) -> "SourceSpec":
+def source_spec(options: TeleopOptions) -> SourceSpec:
     """How the pipeline runs this source with these options."""
-    from annotate.pipeline import SourceSpec
-
     layout = options.layout
     names: dict[str, list[str]] = {"observation.state": STATE_NAMES, "action": ACTION_NAMES, "motion": ["dx", "dy", "dz"]}
     for p in options.passthrough:
@@ -513,6 +513,37 @@ def source_spec(options: TeleopOptions) -> "SourceSpec":
         dims={"state_dim": len(STATE_NAMES), "action_dim": len(ACTION_NAMES)},
         feature_names=names, episode_fields=EPISODE_FIELDS, annotate=annotate_episode, options=options,
         options_dict=options.as_dict(), with_images=with_images,
-        image_size=options.image_size if with_images else None, extra_fields=extra_fields(options),
-        image_shapes=image_shapes,
+        image_size=options.image_size if with_images else None, columns=COLUMNS,
+        extra_fields=extra_fields(options), image_shapes=image_shapes,
     )
+
+
+class TeleopSource:
+    """Teleop recordings on the source contract (annotate.sources.base.Source); unstratified."""
+
+    name = NAME
+    columns = COLUMNS
+    strata = Strata()
+
+    def list_episodes(self, input: Path, settings: Mapping[str, Any]) -> Listing:
+        """LayoutError (a ValueError) when the input is no known layout."""
+        layout, refs, rejects = open_input(input)
+        return Listing(refs, rejects, "episodes", {"layout": layout})
+
+    def make_options(self, listing: Listing, selected: list[EpisodeRef], settings: Mapping[str, Any]) -> TeleopOptions:
+        """settings: the column specs under "columns" (timestamp, position, orientation, gripper),
+        the rest as make_options takes them. ColumnError (a ValueError) names what to pass."""
+        rest = {k: v for k, v in settings.items() if k != "columns"}
+        return make_options(listing.facts["layout"], settings["columns"], **rest)
+
+    def spec(self, options: TeleopOptions) -> SourceSpec:
+        return source_spec(options)
+
+    def annotate_episode(self, ref: EpisodeRef, options: TeleopOptions) -> AnnotatedEpisode:
+        return annotate_episode(ref, options)
+
+    def stages(self, options: TeleopOptions) -> Sequence[Stage]:
+        return ()
+
+
+SOURCE = TeleopSource()

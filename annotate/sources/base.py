@@ -1,0 +1,106 @@
+"""The one contract every source implements, and the records it hands the pipeline.
+
+Why a contract: a command, the validator and the `--demos` selector then treat every source the
+same way, so a new source is one folder (`sources/<name>/`) plus one registry line
+(`sources/__init__.py`), and nothing shared changes. A source is a stateless object with
+class-level facts (its name, its own frame columns, its selection strata) and five methods; the
+methods delegate to the source's module-level functions, which tests and benchmarks call directly.
+
+Flow: `list_episodes` (cheap refs + listing rejects, no arrays loaded) -> `make_options` (the
+frozen, picklable options of this run, checked against what the listing found) -> `spec` (what
+the writer needs: fps, robot, dimensions, names, columns) -> `stages` (passes over the pending
+episodes before labelling, e.g. LIBERO's LLM plan-ahead) -> `annotate_episode` per episode on the
+workers.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, ClassVar, Protocol, runtime_checkable
+
+import pyarrow as pa
+
+from annotate.episode import AnnotatedEpisode, EpisodeRef
+from annotate.shards.schema import FieldSpec, frame_schema
+from annotate.subset import Strata
+
+
+@dataclass
+class Listing:
+    """What a source found under an input: the usable episodes, the refused ones (each
+    {"episode", "file", "reason"}; the run adds "stage": "listing"), the words for "no usable
+    <found> under <input>", and facts `make_options` needs (LIBERO's image sizes, teleop's layout)."""
+
+    refs: list[EpisodeRef]
+    rejects: list[dict[str, str]] = field(default_factory=list)
+    found: str = "episodes"
+    facts: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class SourceSpec:
+    """A source as the pipeline and the writer see it for one run. `annotate` must be a
+    module-level function (it is shipped to worker processes) and `options` picklable."""
+
+    name: str
+    fps: float
+    robot_type: str
+    dims: dict[str, int]
+    feature_names: dict[str, list[str]]
+    episode_fields: list[str]
+    annotate: Callable[[EpisodeRef, Any], AnnotatedEpisode]
+    options: Any
+    options_dict: dict[str, Any]
+    with_images: bool
+    image_size: int | None
+    # The source's own frame columns (its frame_columns.COLUMNS), after the common ones of frame.json.
+    columns: tuple[FieldSpec, ...] = ()
+    # Pass-through columns found in the input (teleop), appended after ours.
+    extra_fields: tuple[pa.Field, ...] = ()
+    # (height, width, channels) of pass-through image columns that are not --image-size squares.
+    image_shapes: dict[str, tuple[int, int, int]] = field(default_factory=dict)
+    # Episode fields whose values the manifest counts over the annotated episodes ("episode_counts").
+    counted_fields: tuple[str, ...] = ()
+    # The source's --demos strata (the manifest's selection composition nests by them).
+    strata: Strata = Strata()
+
+    def schema(self) -> pa.Schema:
+        return frame_schema().arrow_schema(self.dims, self.with_images, self.columns, self.extra_fields)
+
+
+@dataclass(frozen=True)
+class Stage:
+    """A pass over the pending episodes that runs before labelling (LIBERO: plan every episode
+    with the LLM, so `--llm-concurrency` requests stay in flight whatever `--workers` says).
+
+    `map(ref, context)` is module-level (it may run on worker processes) and returns a result, or
+    None to skip the episode (its labelling reports the problem); `reduce` gets the results of one
+    batch, in ref order, in the driver."""
+
+    name: str
+    map: Callable[[EpisodeRef, Any], Any]
+    context: Any
+    reduce: Callable[[list[Any]], Any]
+
+
+@runtime_checkable
+class Source(Protocol):
+    """One input format. Errors: `list_episodes` and `make_options` raise ValueError or
+    FileNotFoundError with what to do (a usage error, exit 2, nothing written);
+    `annotate_episode` raises EpisodeError for one bad episode (rejected, the rest annotated)."""
+
+    name: ClassVar[str]
+    columns: ClassVar[tuple[FieldSpec, ...]]
+    strata: ClassVar[Strata]
+
+    def list_episodes(self, input: Path, settings: Mapping[str, Any]) -> Listing: ...
+
+    def make_options(self, listing: Listing, selected: list[EpisodeRef], settings: Mapping[str, Any]) -> Any: ...
+
+    def spec(self, options: Any) -> SourceSpec: ...
+
+    def annotate_episode(self, ref: EpisodeRef, options: Any) -> AnnotatedEpisode: ...
+
+    def stages(self, options: Any) -> Sequence[Stage]: ...
