@@ -13,7 +13,6 @@ Nothing here unpickles without the restricted unpickler.
 from __future__ import annotations
 
 import bz2
-import hashlib
 import json
 import math
 import os
@@ -27,6 +26,7 @@ import numpy as np
 
 from annotate import safe_io
 from annotate.episode import EpisodeError, check_finite
+from annotate.fingerprint import content_fingerprint, stat_signature
 from annotate.safe_pickle import ForbiddenPickleError, PickleRefused, load_restricted
 from annotate.video import write_mp4
 
@@ -127,27 +127,12 @@ def write_episode(folder: str | Path, ep: NativeEpisode, fps: int = 20) -> Path:
 
 def signature(folder: Path) -> str:
     """A cheap change detector for resume: names, sizes and mtimes of the episode's files."""
-    h = hashlib.sha1()
-    for rel in (*REQUIRED, BASE_VIDEO):
-        try:
-            st = (folder / rel).stat()
-            h.update(f"{rel}:{st.st_size}:{st.st_mtime_ns};".encode())
-        except FileNotFoundError:
-            h.update(f"{rel}:-;".encode())
-    return h.hexdigest()[:16]
+    return stat_signature((rel, folder / rel) for rel in (*REQUIRED, BASE_VIDEO))
 
 
 def fingerprint(folder: Path) -> str:
     """Content hash of the files annotation depends on (recorded in the manifest)."""
-    h = hashlib.blake2b(digest_size=16)
-    for rel in (*REQUIRED, BASE_VIDEO):
-        path = folder / rel
-        if path.exists():
-            h.update(rel.encode())
-            with open(path, "rb") as fh:
-                while chunk := fh.read(1 << 20):
-                    h.update(chunk)
-    return h.hexdigest()
+    return content_fingerprint(((rel, folder / rel) for rel in (*REQUIRED, BASE_VIDEO)), labelled=True)
 
 
 def read_json(path: Path) -> dict[str, Any]:

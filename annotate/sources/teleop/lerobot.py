@@ -25,6 +25,7 @@ import pyarrow.parquet as pq
 
 from annotate import safe_io
 from annotate.episode import EpisodeError
+from annotate.fingerprint import stat_signature
 from annotate.sources.teleop.layout import LEROBOT_V21, LEROBOT_V30, Camera, InputLayout, LayoutError
 
 EPISODES_V21 = "meta/episodes.jsonl"
@@ -339,14 +340,8 @@ def episode_by_key(layout: InputLayout, key: str) -> LeRobotEpisode:
 
 def signature(ep: LeRobotEpisode) -> str:
     """Change detector for resume: the episode's metadata and the stats of its files."""
-    h = hashlib.sha1(repr((ep.index, ep.tasks, ep.length, ep.row_offset)).encode())
-    for path in (ep.data_file, *(v[1] for v in ep.videos)):
-        try:
-            st = path.stat()
-            h.update(f"{path.name}:{st.st_size}:{st.st_mtime_ns};".encode())
-        except FileNotFoundError:
-            h.update(f"{path.name}:-;".encode())
-    return h.hexdigest()[:16]
+    return stat_signature(((p.name, p) for p in (ep.data_file, *(v[1] for v in ep.videos))),
+                          seed=repr((ep.index, ep.tasks, ep.length, ep.row_offset)).encode())
 
 
 def read_episode_table(layout: InputLayout, ep: LeRobotEpisode) -> pa.Table:

@@ -16,7 +16,6 @@ same schema.
 from __future__ import annotations
 
 import csv
-import hashlib
 import os
 import re
 from dataclasses import dataclass
@@ -29,6 +28,7 @@ import pyarrow.parquet as pq
 
 from annotate import safe_io
 from annotate.episode import EpisodeError
+from annotate.fingerprint import content_fingerprint, stat_signature
 from annotate.sources.teleop.layout import PLAIN, Camera, InputLayout, LayoutError
 
 EPISODES_FILES = ("episodes.jsonl", "episodes.json", "episodes.csv")
@@ -302,21 +302,10 @@ def _name_csv_column(message: str, path: Path) -> str:
 
 
 def signature(ep: PlainEpisode) -> str:
-    h = hashlib.sha1(repr((ep.key, ep.task)).encode())
-    for path in (ep.file, ep.video):
-        if path is None:
-            continue
-        try:
-            st = path.stat()
-            h.update(f"{path.name}:{st.st_size}:{st.st_mtime_ns};".encode())
-        except FileNotFoundError:
-            h.update(f"{path.name}:-;".encode())
-    return h.hexdigest()[:16]
+    """Change detector for resume: the episode's key and task and the stats of its files."""
+    return stat_signature(((p.name, p) for p in (ep.file, ep.video) if p is not None), seed=repr((ep.key, ep.task)).encode())
 
 
 def fingerprint(ep: PlainEpisode) -> str:
-    h = hashlib.blake2b(digest_size=16)
-    for path in (ep.file, ep.video):
-        if path is not None and path.exists():
-            h.update(path.read_bytes())
-    return h.hexdigest()
+    """Content hash of the episode's files (recorded in the manifest)."""
+    return content_fingerprint(((p.name, p) for p in (ep.file, ep.video) if p is not None), labelled=False)
