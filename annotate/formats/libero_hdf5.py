@@ -45,6 +45,12 @@ MAX_STATE_WIDTH = 4096  # 1 + nq + nv of a LIBERO scene is about 100
 PER_STEP = ("actions", "states", "robot_states", "rewards", "dones", BASE_IMAGES, WRIST_IMAGES,
             "obs/ee_pos", "obs/ee_ori", "obs/ee_states", "obs/gripper_states", "obs/joint_states")
 
+# The two frame layouts of LIBERO demo files (which simulator state frame t shows; measured per
+# demo by sources/libero/alignment.py, written by the generator): here, where both import them.
+OBS_AFTER_ACTION = "obs_after_action"  # LIBERO's original release
+OBS_BEFORE_ACTION = "obs_before_action"  # OpenVLA's regenerated files
+ALIGNMENTS = (OBS_AFTER_ACTION, OBS_BEFORE_ACTION)
+
 
 @dataclass(frozen=True)
 class DemoFile:

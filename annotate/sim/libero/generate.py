@@ -38,7 +38,7 @@ from annotate.rotations import quaternion_xyzw, rotation_vector
 from annotate.sim.libero.render import Renderer
 from annotate.sim.libero.scene import AGENTVIEW, WRIST, LiberoScene, scene_for
 from annotate.formats import libero_hdf5 as hdf5
-from annotate.sources.libero.alignment import OBS_AFTER_ACTION, OBS_BEFORE_ACTION
+from annotate.formats.libero_hdf5 import OBS_AFTER_ACTION, OBS_BEFORE_ACTION
 from annotate.formats.bddl import parse_task
 
 PHASES_FORMAT = "hyt-annotate/libero-scripted-phases/1"

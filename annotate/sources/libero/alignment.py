@@ -16,9 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-OBS_AFTER_ACTION = "obs_after_action"  # LIBERO's original release
-OBS_BEFORE_ACTION = "obs_before_action"  # OpenVLA's regenerated files
-ALIGNMENTS = (OBS_AFTER_ACTION, OBS_BEFORE_ACTION)
+from annotate.formats.libero_hdf5 import ALIGNMENTS, OBS_AFTER_ACTION, OBS_BEFORE_ACTION  # noqa: F401  (defined with the file format)
 
 
 @dataclass(frozen=True)
