@@ -99,7 +99,10 @@ def test_an_episode_past_the_worker_limit_fails_alone(clevr_input, tmp_path):
     refs, _ = clevr.list_episodes(clevr_input)
     selected = select(refs, None, 0)
     victim = selected[1].key
-    spec = greedy_spec(clevr.ClevrSkillsOptions(images="none", thresholds=MotionThresholds()), (victim,), mb=2048)
+    from annotate.sources.clevrskills.objects import dataset_objects
+
+    options = clevr.ClevrSkillsOptions(images="none", thresholds=MotionThresholds(), objects=dataset_objects(selected))
+    spec = greedy_spec(options, (victim,), mb=2048)
     out = tmp_path / "out"
     summary = run(spec, selected, out, workers=2, listed=len(refs), listing_rejects=[], selection={},
                   input_path=clevr_input, command="test", console=Console(file=io.StringIO()), progress=False,
@@ -129,7 +132,8 @@ def test_libero_file_declaring_huge_frames_cannot_take_over_the_run(tmp_path):
         "import json, resource, sys\n"
         "from pathlib import Path\n"
         "from annotate.episode import EpisodeError\n"
-        "from annotate.sources.libero import hdf5, source\n"
+        "from annotate.formats import libero_hdf5 as hdf5\n"
+        "from annotate.sources.libero import source\n"
         "refs, rejects, sizes = source.list_episodes(Path(sys.argv[1]))\n"
         "size = int(max(sizes, key=lambda s: sizes[s]))\n"
         "outcome = {}\n"

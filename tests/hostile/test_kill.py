@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import filecmp
 import io
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -19,6 +20,7 @@ from annotate.shards.dataset import data_files, read_manifest
 from annotate.labels.motion import MotionThresholds
 from annotate.pipeline import print_summary, run
 from annotate.sources.clevrskills import source as clevr
+from annotate.sources.clevrskills.objects import dataset_objects
 from annotate.subset import select
 from conftest import invoke
 from helpers_bombs import Killer, hold_spec
@@ -35,7 +37,8 @@ def _run(clevr_input: Path, out: Path, hold: Path, victim: str, kills: int, work
     buf = io.StringIO()
     console = Console(file=buf, width=200)
     try:
-        summary = run(hold_spec(OPTIONS, hold, (victim,), kills), selected, out, workers=workers, listed=len(refs),
+        options = replace(OPTIONS, objects=dataset_objects(selected))  # the object slots, as the command builds them
+        summary = run(hold_spec(options, hold, (victim,), kills), selected, out, workers=workers, listed=len(refs),
                       listing_rejects=listing_rejects, selection={"demos": None, "seed": 0},
                       input_path=clevr_input, command="annotate clevrskills (kill test)", console=console, progress=False,
                       max_worker_mb=1024)
