@@ -88,7 +88,7 @@ def test_help_reads_right_at_80_columns(path: tuple[str, ...]) -> None:
     for param in cmd.params:
         if param.param_type_name == "option" and not param.hidden and param.default not in (None, False) \
                 and not param.is_flag and param.name != "help":
-            assert f"[default: " in text, f"{param.opts} shows no default"
+            assert "[default: " in text, f"{param.opts} shows no default"
 
 
 def test_column_specs_keep_their_brackets() -> None:

@@ -10,7 +10,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from annotate.commands.common import Images, Overwrite, Quiet, console, default_workers, fail
+from annotate.commands.common import Images, Quiet, console, default_workers, fail
 from annotate.commands.help import epilog
 
 

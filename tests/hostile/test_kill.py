@@ -7,9 +7,9 @@ with the signal, and the run exits 3 with the rest annotated.
 
 from __future__ import annotations
 
-import dataclasses
 import filecmp
 import io
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -37,7 +37,7 @@ def _run(clevr_input: Path, out: Path, hold: Path, victim: str, kills: int, work
     buf = io.StringIO()
     console = Console(file=buf, width=200)
     try:
-        options = dataclasses.replace(OPTIONS, objects=dataset_objects(selected))
+        options = replace(OPTIONS, objects=dataset_objects(selected))  # the object slots, as the command builds them
         summary = run(hold_spec(options, hold, (victim,), kills), selected, out, workers=workers, listed=len(refs),
                       listing_rejects=listing_rejects, selection={"demos": None, "seed": 0},
                       input_path=clevr_input, command="annotate clevrskills (kill test)", console=console, progress=False,
