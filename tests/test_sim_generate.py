@@ -125,7 +125,7 @@ def test_annotation_recovers_the_oracles_subtasks(next_to: tuple[Any, Path]) -> 
     refs, rejects = source.list_episodes(root)
     assert not rejects and len(refs) == 1
     ref = refs[0]
-    assert ref.group == "place-next-to" and ref.num_objects == 2
+    assert ref.stratum == ("place-next-to", 2)
     ann = source.annotate_episode(ref, source.ClevrSkillsOptions(images="none"))
     got = [(s.start, s.stop, s.label) for s in ann.segments]
     assert got == out.solver_runs, "segment boundaries from the written trace equal the oracle's own record"
