@@ -1,7 +1,7 @@
 """refs -> workers -> staging -> shards: the run, its resume, its rejects and its progress.
 
 `annotate_episode(ref, options) -> AnnotatedEpisode | EpisodeError` is the unit of work; this
-module maps it over the selected episodes (inline for one worker, a process pool otherwise),
+module maps it over the selected episodes on an executor (inline, a process pool, Ray tasks),
 stages each result, and hands the staged episodes to the writer in the selection's order. A
 rerun of the same command skips every episode whose staged result is still current, so a killed
 run resumes where it stopped and ends with the same shards as an uninterrupted one.
@@ -33,7 +33,8 @@ from annotate.episode import AnnotatedEpisode, EpisodeError, EpisodeRef
 from annotate.shards.schema import frame_schema
 from annotate.shards.stats import episode_stats
 from annotate.subset import composition
-from annotate.workers import DEFAULT_MAX_WORKER_MB, map_episodes, out_of_memory_reason
+from annotate.executors import Executor, WorkerDied, chunk_size, make_executor, map_unordered
+from annotate.executors.local import DEFAULT_MAX_WORKER_MB, out_of_memory_reason
 
 EXIT_OK, EXIT_USAGE, EXIT_REJECTS = 0, 2, 3
 
@@ -119,6 +120,20 @@ def run_fingerprint(spec: SourceSpec, keys: list[str], selection: dict[str, Any]
     return hashlib.sha256(blob.encode()).hexdigest()[:20]
 
 
+@dataclass(frozen=True)
+class WorkContext:
+    """What every episode of a run shares, shipped to each worker once (not with every episode)."""
+
+    spec: SourceSpec
+    schema: pa.Schema
+    out: str
+
+
+def _work_in(ref: EpisodeRef, ctx: WorkContext) -> dict[str, Any]:
+    """The executors' unit of work: one episode annotated and staged."""
+    return _work(ref, ctx.spec, ctx.schema, Path(ctx.out))
+
+
 def _work(ref: EpisodeRef, spec: SourceSpec, schema: pa.Schema, out: Path) -> dict[str, Any]:
     """Annotate and stage one episode (runs in a worker process). Returns its small sidecar."""
     staging = Staging(out)
@@ -145,8 +160,11 @@ def _work(ref: EpisodeRef, spec: SourceSpec, schema: pa.Schema, out: Path) -> di
     return sidecar | {"status": "ok"}
 
 
-def _reject(staging: Staging, ref: EpisodeRef, file: str, reason: str) -> dict[str, Any]:
+def _reject(staging: Staging, ref: EpisodeRef, file: str, reason: str, transient: bool = False) -> dict[str, Any]:
+    """`transient`: the worker died, not the episode's fault for sure; a resumed run tries it again."""
     sidecar = {"key": ref.key, "signature": ref.signature, "file": file, "reason": reason}
+    if transient:
+        sidecar["transient"] = True
     staging.write_reject(ref.key, sidecar)
     return sidecar | {"status": "rejected"}
 
@@ -213,7 +231,10 @@ def run(
     overwrite: bool = False,
     console: Console | None = None,
     progress: bool = True,
+    executor: Executor | None = None,
 ) -> RunSummary:
+    """Annotate `selected` into `out`. `executor` (not yet opened; run opens and closes it) says
+    where episodes run; left out, a local pool of `workers` processes. The bytes are the same."""
     start = time.perf_counter()
     console = console or Console(stderr=True)
     if out.exists() and not out.is_dir():
@@ -225,7 +246,7 @@ def run(
         return _run_locked(spec, selected, out, keys, start, console, workers=workers, listed=listed,
                            listing_rejects=listing_rejects, selection=selection, input_path=input_path,
                            command=command, file_mb=file_mb, max_worker_mb=max_worker_mb, overwrite=overwrite,
-                           progress=progress)
+                           progress=progress, executor=executor)
     except KeyboardInterrupt:
         raise Interrupted(out, _staged(out, keys), len(keys)) from None
     except OSError as exc:
@@ -242,7 +263,8 @@ def _staged(out: Path, keys: list[str]) -> int:
 def _run_locked(spec: SourceSpec, selected: list[EpisodeRef], out: Path, keys: list[str], start: float,
                 console: Console, *, workers: int, listed: int, listing_rejects: list[dict[str, str]],
                 selection: dict[str, Any], input_path: Path, command: str, file_mb: float,
-                max_worker_mb: int | None, overwrite: bool, progress: bool) -> RunSummary:
+                max_worker_mb: int | None, overwrite: bool, progress: bool,
+                executor: Executor | None = None) -> RunSummary:
     fingerprint = run_fingerprint(spec, keys, selection)
     with _exclusive(out):
         state = _check_out(out, fingerprint, overwrite)
@@ -261,13 +283,22 @@ def _run_locked(spec: SourceSpec, selected: list[EpisodeRef], out: Path, keys: l
         pending: list[EpisodeRef] = []
         for ref in selected:
             sc = staging.sidecar(ref.key)
-            if sc is not None and sc.get("signature") == ref.signature:
+            if sc is not None and sc.get("signature") == ref.signature and not sc.get("transient"):
                 sidecars[ref.key] = _summary_of(sc)
             else:
                 pending.append(ref)
         resumed = len(sidecars)
-        _map(spec, schema, out, pending, workers, max_worker_mb, sidecars, console, progress,
-             total=len(selected), done=resumed)
+        if executor is None:
+            executor = make_executor("local", workers, max_worker_mb=max_worker_mb, preload=[spec.annotate.__module__])
+        timings: dict[str, float] = {}
+        t0 = time.perf_counter()
+        with executor as ex:
+            timings["startup_s"] = round(time.perf_counter() - t0, 3)
+            t0 = time.perf_counter()
+            worker_s = _map(ex, WorkContext(spec, schema, str(out)), pending, sidecars, console, progress,
+                            total=len(selected), done=resumed)
+            timings["map_s"] = round(time.perf_counter() - t0, 3)
+        timings["worker_seconds"] = round(worker_s, 3)
 
         for r in listing_rejects:
             r.setdefault("stage", "listing")
@@ -295,7 +326,7 @@ def _run_locked(spec: SourceSpec, selected: list[EpisodeRef], out: Path, keys: l
             **({"episode_counts": _episode_counts(staging, [s["key"] for s in ok], spec.counted_fields)}
                if spec.counted_fields else {}),
             "source_fingerprints": {s["key"]: s["source_fingerprint"] for s in ok},
-            "run": {"workers": workers, "started": staging.run().get("started"), "finished": _now(),
+            "run": {"executor": executor.kind, "workers": executor.workers, **timings, "started": staging.run().get("started"), "finished": _now(),
                     "resumed_episodes": resumed, "annotated_this_run": done_now,
                     "elapsed_s": round(elapsed, 3),
                     "episodes_per_s": round(done_now / elapsed, 3) if elapsed > 0 else None},
@@ -308,31 +339,33 @@ def _run_locked(spec: SourceSpec, selected: list[EpisodeRef], out: Path, keys: l
                       time.perf_counter() - start, rejects)
 
 
-def _map(spec: SourceSpec, schema: pa.Schema, out: Path, pending: list[EpisodeRef], workers: int,
-         max_worker_mb: int | None, sidecars: dict[str, dict[str, Any]], console: Console, show: bool, total: int, done: int) -> None:
+def _map(ex: Executor, wc: WorkContext, pending: list[EpisodeRef], sidecars: dict[str, dict[str, Any]],
+         console: Console, show: bool, total: int, done: int) -> float:
+    """Annotate and stage `pending` on the executor; returns the seconds the workers spent."""
     columns = [TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
                TextColumn("{task.fields[rate]} episodes/s"), TextColumn("rejected {task.fields[rejected]}"),
                TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn()]
     started = time.perf_counter()
     rejected = sum(1 for s in sidecars.values() if s["status"] == "rejected")
+    worker_s = 0.0
+    staging = Staging(Path(wc.out))
     with Progress(*columns, console=console, disable=not show, transient=False) as bar:
-        task = bar.add_task(f"annotate {spec.name}", total=total, completed=done, rate="-", rejected=rejected)
-
-        def finished(result: dict[str, Any]) -> None:
-            nonlocal rejected
+        task = bar.add_task(f"annotate {wc.spec.name}", total=total, completed=done, rate="-", rejected=rejected)
+        if not pending:
+            return worker_s
+        ctx = ex.context(wc)
+        chunk = chunk_size(len(pending), ex.workers)
+        for i, result in map_unordered(ex, _work_in, pending, ctx, chunk=chunk, window=getattr(ex, "window", None)):
+            if isinstance(result, WorkerDied):
+                ref = pending[i]
+                result = _reject(staging, ref, str(ref.path), result.reason, transient=True)
             sidecars[result["key"]] = _summary_of(result)
+            worker_s += result.get("seconds", 0.0)
             rejected += result["status"] == "rejected"
             n = len(sidecars) - done
             rate = n / max(time.perf_counter() - started, 1e-9)
             bar.update(task, advance=1, rate=f"{rate:.1f}", rejected=rejected)
-
-        if workers <= 1 or len(pending) <= 1:
-            for ref in pending:
-                finished(_work(ref, spec, schema, out))
-            return
-        staging = Staging(out)
-        map_episodes(_work, pending, (spec, schema, out), workers=workers, max_mb=max_worker_mb, done=finished,
-                     died=lambda ref, reason: _reject(staging, ref, str(ref.path), reason))
+    return worker_s
 
 
 def _episode_counts(staging: Staging, keys: list[str], fields: tuple[str, ...]) -> dict[str, dict[str, int]]:

@@ -7,6 +7,7 @@ touched once on its way from the mp4 to the JPEG the dataset stores.
 from __future__ import annotations
 
 import io
+import os
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 
@@ -31,6 +32,14 @@ def check_frame_size(width: int, height: int, what: str = "video") -> None:
                             "a camera frame may have")
 
 
+def decode_threads() -> int:
+    """FFmpeg decode threads for this process: HYT_WORKER_THREADS, or 0 (FFmpeg picks, every core)."""
+    try:
+        return max(0, int(os.environ.get("HYT_WORKER_THREADS", "0")))
+    except ValueError:
+        return 0
+
+
 def video_stream(container: "av.container.InputContainer") -> "av.video.stream.VideoStream":
     """The first video stream of an opened file, its declared frame size checked."""
     if not container.streams.video:
@@ -45,6 +54,10 @@ def decode_frames(path: str | Path, size: int | None = None) -> Iterator[np.ndar
     with av.open(str(path)) as container:
         stream = video_stream(container)
         stream.thread_type = "AUTO"
+        # The executors set HYT_WORKER_THREADS to cpus // workers: with FFmpeg's default (every core)
+        # one worker already decodes on all cores, and two oversubscribe. Decoding is bit-exact
+        # whatever the count, so this changes speed only.
+        stream.thread_count = decode_threads()
         for frame in container.decode(stream):
             check_frame_size(frame.width, frame.height)  # a stream may change size mid-file
             if size is None:

@@ -7,6 +7,7 @@ with the signal, and the run exits 3 with the rest annotated.
 
 from __future__ import annotations
 
+import dataclasses
 import filecmp
 import io
 from pathlib import Path
@@ -19,6 +20,7 @@ from annotate.shards.dataset import data_files, read_manifest
 from annotate.labels.motion import MotionThresholds
 from annotate.pipeline import print_summary, run
 from annotate.sources.clevrskills import source as clevr
+from annotate.sources.clevrskills.objects import dataset_objects
 from annotate.subset import select
 from conftest import invoke
 from helpers_bombs import Killer, hold_spec
@@ -29,13 +31,14 @@ OPTIONS = clevr.ClevrSkillsOptions(images="none", thresholds=MotionThresholds())
 def _run(clevr_input: Path, out: Path, hold: Path, victim: str, kills: int, workers: int = 2):
     refs, listing_rejects = clevr.list_episodes(clevr_input)
     selected = select(refs, None, 0)
+    options = dataclasses.replace(OPTIONS, objects=dataset_objects(selected))  # as the command derives them
     hold.mkdir(exist_ok=True)
     killer = Killer(hold)
     killer.start()
     buf = io.StringIO()
     console = Console(file=buf, width=200)
     try:
-        summary = run(hold_spec(OPTIONS, hold, (victim,), kills), selected, out, workers=workers, listed=len(refs),
+        summary = run(hold_spec(options, hold, (victim,), kills), selected, out, workers=workers, listed=len(refs),
                       listing_rejects=listing_rejects, selection={"demos": None, "seed": 0},
                       input_path=clevr_input, command="annotate clevrskills (kill test)", console=console, progress=False,
                       max_worker_mb=1024)

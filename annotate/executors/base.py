@@ -1,0 +1,167 @@
+"""The executor interface: where units of work run (this process, a process pool, Ray tasks).
+
+A unit of work is a module-level `fn(item, ctx)`: it writes its own staging files and returns a
+small, picklable record. What every item shares (the source's options, the schema, the output
+folder) is a `Context`, shipped once per run and cached per worker process by its token, instead
+of pickled again with every episode. Items travel in chunks so that ten-millisecond episodes do
+not pay a round trip each.
+
+Every executor gives the same records for the same items, so the driver (which orders, stages
+and writes) produces the same bytes whichever one ran them. A worker that dies (the OOM killer, a
+SIGKILL, a C library that aborts) costs its items a retry; an item that keeps killing its worker
+comes back as `WorkerDied` with the reason, and the driver rejects that episode alone.
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+import signal
+from collections.abc import Callable, Collection, Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+KINDS = ("local", "ray")
+# Retries of a unit whose worker died (alone, after the death); then it is rejected with the reason.
+DEFAULT_MAX_RETRIES = 1
+
+
+@dataclass(frozen=True)
+class WorkerDied:
+    """An item whose worker process died every time it ran it."""
+
+    reason: str
+
+
+@dataclass(frozen=True)
+class Context:
+    """What every item of a map shares. `payload` is pickled bytes (local) or `[ObjectRef]` (Ray: a
+    list, so that Ray hands the reference to the task instead of resolving it per task)."""
+
+    token: str
+    payload: Any
+
+
+Handle = Any
+
+
+class Executor(Protocol):
+    kind: str  # "local" | "ray"
+    workers: int  # parallel slots (on a cluster: its CPUs)
+
+    def __enter__(self) -> "Executor": ...
+
+    def __exit__(self, *exc: object) -> None: ...
+
+    def context(self, value: Any) -> Context: ...
+
+    def submit(self, fn: Callable[[Any, Any], Any], items: Sequence[Any], ctx: Context) -> Handle:
+        """Start `[fn(item, ctx.value) for item in items]` somewhere; `fn` must be module-level."""
+        ...
+
+    def wait(self, handles: Collection[Handle]) -> list[tuple[Handle, list[Any] | WorkerDied]]:
+        """Block until at least one handle is done. Each done handle gives its records in item order
+        (a `WorkerDied` in place of an item that kept killing its worker), or one `WorkerDied` for a
+        whole chunk whose worker died (the caller retries its items one by one)."""
+        ...
+
+
+def chunk_size(n: int, workers: int) -> int:
+    """Items per task: one while there are few, up to 8 when there are many per worker (keeps 16
+    chunks per worker, so the last ones still balance)."""
+    return max(1, min(8, n // (max(1, workers) * 16)))
+
+
+def map_unordered(ex: Executor, fn: Callable[[Any, Any], Any], items: Sequence[Any], ctx: Context, *,
+                  chunk: int = 1, window: int | None = None) -> Iterator[tuple[int, Any]]:
+    """(index, record) for every item, in completion order; `window` chunks in flight at most
+    (default twice the workers, so a slot never waits for the driver). A chunk that died whole is
+    split: its items rerun alone, the innocent ones finish and only the guilty one is `WorkerDied`."""
+    window = window or 2 * max(1, ex.workers)
+    todo: list[list[int]] = [list(range(i, min(i + chunk, len(items)))) for i in range(0, len(items), chunk)]
+    todo.reverse()  # pop() from the end = submit in item order
+    inflight: dict[Handle, list[int]] = {}
+    while todo or inflight:
+        while todo and len(inflight) < window:
+            idx = todo.pop()
+            inflight[ex.submit(fn, [items[i] for i in idx], ctx)] = idx
+        for handle, result in ex.wait(list(inflight)):
+            idx = inflight.pop(handle)
+            if isinstance(result, WorkerDied):
+                if len(idx) == 1:
+                    yield idx[0], result
+                else:
+                    todo.extend([i] for i in reversed(idx))
+                continue
+            yield from zip(idx, result, strict=True)
+
+
+def make_executor(kind: str, workers: int, *, ray_address: str | None = None,
+                  max_retries: int = DEFAULT_MAX_RETRIES, max_worker_mb: int | None = None,
+                  preload: Sequence[str] = ()) -> Executor:
+    """The executor a command asked for (not opened yet: use it as a context manager)."""
+    if kind == "ray":
+        from annotate.executors.ray import RayExecutor
+
+        return RayExecutor(workers, address=ray_address, max_retries=max_retries, max_worker_mb=max_worker_mb)
+    if kind != "local":
+        raise ValueError(f"unknown executor {kind!r}; choose one of {', '.join(KINDS)}")
+    from annotate.executors.local import InlineExecutor, LocalExecutor
+
+    if workers <= 1:
+        return InlineExecutor()
+    return LocalExecutor(workers, max_retries=max_retries, max_worker_mb=max_worker_mb, preload=preload)
+
+
+# --------------------------------------------------------------------------- inside a worker
+
+_CONTEXTS: dict[str, Any] = {}  # token -> the context's value, loaded once per worker process
+
+
+def _load(token: str, payload: Any) -> Any:
+    value = _CONTEXTS.get(token)
+    if value is None:
+        if isinstance(payload, bytes):  # pickled by our own driver, never input data
+            value = pickle.loads(payload)
+        else:
+            import ray
+
+            value = ray.get(payload[0])
+        _CONTEXTS.clear()  # one run's context at a time: a reused Ray worker does not pile them up
+        _CONTEXTS[token] = value
+    return value
+
+
+def _call(fn: Callable[[Any, Any], Any], items: Sequence[Any], token: str, payload: Any) -> list[Any]:
+    """Run a chunk in a worker: the context loaded once per token, then `fn` on each item."""
+    ctx = _load(token, payload)
+    out = []
+    for item in items:
+        _test_kill_hook(item)
+        out.append(fn(item, ctx))
+    return out
+
+
+def _test_kill_hook(item: Any) -> None:
+    """Tests only: SIGKILL this worker on the episode HYT_TEST_KILL_KEY names, once (while the file
+    HYT_TEST_KILL_MARKER is absent) or every time (HYT_TEST_KILL_ALWAYS=1). Never set in real runs."""
+    key = os.environ.get("HYT_TEST_KILL_KEY")
+    if not key or getattr(item, "key", None) != key:
+        return
+    marker = os.environ.get("HYT_TEST_KILL_MARKER")
+    if os.environ.get("HYT_TEST_KILL_ALWAYS") != "1":
+        if not marker or Path(marker).exists():
+            return
+    if marker:
+        Path(marker).touch()
+    os.kill(os.getpid(), signal.SIGKILL)
+
+
+def death_reason(deaths: int, how: str, max_mb: int | None) -> str:
+    """Why an episode was rejected after killing its worker `deaths` times, and what to do about it."""
+    times = {1: "once", 2: "twice"}.get(deaths, f"{deaths} times")
+    limit = f"limit {max_mb} MB" if max_mb else "no limit set"
+    return (f"worker process {how} {times} while annotating this episode; likely out of memory ({limit}); "
+            "check the episode's files, or give workers more memory (--max-worker-mb, fewer --workers), "
+            "or more retries (--max-retries)")

@@ -1,0 +1,206 @@
+"""This machine's executors: inline (one worker, no pickling) and a process pool.
+
+An episode made by an attacker (or a genuine one that is too big) can exhaust memory. Each pool
+worker gets an address-space budget (`RLIMIT_DATA`: heap and anonymous mappings, which is what
+numpy, bz2 and HDF5 allocate; unlike `RLIMIT_AS` it leaves alone the address space that GPU
+drivers and allocators reserve without using), so an allocation past it raises MemoryError inside
+that episode. What no limit catches (the OOM killer, a SIGKILL from outside, a C library that
+aborts) kills the worker: the pool breaks, every item in flight is a suspect, the pool is rebuilt,
+and each suspect is retried alone, in a process of its own, up to `max_retries` times. A suspect
+that kills its worker every time comes back as `WorkerDied` naming the signal and the limit.
+
+At most `workers` chunks are in flight at a time, so a death implicates only the items that were
+actually running.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import pickle
+import resource
+import signal
+import uuid
+from collections.abc import Callable, Collection, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from typing import Any
+
+from annotate.executors.base import Context, WorkerDied, _call, death_reason
+
+# LIBERO workers (MuJoCo + Mesa) reach 4.4 GB of heap and anonymous mappings, mostly reserved, not
+# touched; below about that, GL context creation fails with GL_OUT_OF_MEMORY. 16 GiB leaves room for
+# the simulators and still stops any allocation a bomb asks for (8 GiB arrays, 56 GB .npy headers).
+DEFAULT_MAX_WORKER_MB = 16384
+# Imported once in the forkserver, so each worker starts with them instead of importing on its first task.
+PRELOAD = ("annotate.executors.local", "annotate.pipeline", "numpy", "pyarrow", "av", "PIL.Image")
+
+_limit_mb: int | None = None  # this process's limit, once limit_memory ran in it
+
+
+def cpus() -> int:
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+
+
+def limit_memory(max_mb: int | None) -> None:
+    """Cap this process's heap and anonymous memory at `max_mb` MiB (runs first in every worker).
+    Workers also ignore Ctrl-C: the main process stops the run and reports how far it got."""
+    global _limit_mb
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if not max_mb:
+        return
+    soft, hard = resource.getrlimit(resource.RLIMIT_DATA)
+    want = max_mb << 20
+    if hard != resource.RLIM_INFINITY:
+        want = min(want, hard)
+    resource.setrlimit(resource.RLIMIT_DATA, (want, hard))
+    _limit_mb = max_mb
+
+
+def out_of_memory_reason() -> str:
+    """The reject reason for a MemoryError inside an episode, naming the limit when there is one."""
+    if _limit_mb:
+        return (f"ran out of memory under the worker limit of {_limit_mb} MB; if this episode is genuine, "
+                "rerun with a larger --max-worker-mb")
+    return "ran out of memory"
+
+
+def worker_env(threads: int, max_mb: int | None) -> None:
+    """A worker's set-up: its share of the cores for FFmpeg and BLAS, its memory limit."""
+    os.environ["HYT_WORKER_THREADS"] = str(threads)
+    os.environ["OMP_NUM_THREADS"] = "1"
+    limit_memory(max_mb)
+
+
+def how_it_died(exitcode: int | None) -> str:
+    if exitcode is not None and exitcode < 0:
+        try:
+            name = signal.Signals(-exitcode).name
+        except ValueError:
+            name = "unknown"
+        return f"died (signal {-exitcode}, {name})"
+    return f"exited with status {exitcode}"
+
+
+class _Done(list):  # a finished inline chunk, used as its own handle (hashable by identity)
+    __hash__ = object.__hash__  # type: ignore[assignment]
+
+
+class InlineExecutor:
+    """One worker: the items run in this process, in order, with no pickling and no pool start-up."""
+
+    kind = "local"
+    workers = 1
+    window = 1
+
+    def __enter__(self) -> "InlineExecutor":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        return None
+
+    def context(self, value: Any) -> Context:
+        return Context("inline", value)
+
+    def submit(self, fn: Callable[[Any, Any], Any], items: Sequence[Any], ctx: Context) -> _Done:
+        return _Done(fn(item, ctx.payload) for item in items)
+
+    def wait(self, handles: Collection[_Done]) -> list[tuple[_Done, list[Any]]]:
+        return [(h, h) for h in handles]
+
+
+def _alone(conn: Any, fn: Callable[[Any, Any], Any], item: Any, token: str, payload: bytes, threads: int,
+           max_mb: int | None) -> None:
+    worker_env(threads, max_mb)
+    conn.send(_call(fn, [item], token, payload)[0])
+    conn.close()
+
+
+class LocalExecutor:
+    """A forkserver process pool of `workers` processes on this machine."""
+
+    kind = "local"
+
+    def __init__(self, workers: int, *, max_retries: int, max_worker_mb: int | None, preload: Sequence[str] = ()) -> None:
+        self.workers = workers
+        self.window = workers
+        self.max_retries = max_retries
+        self.max_mb = max_worker_mb
+        self.threads = max(1, cpus() // workers)
+        self._mp = mp.get_context("forkserver")
+        self._mp.set_forkserver_preload([*PRELOAD, *preload])
+        self._pool: ProcessPoolExecutor | None = None
+        self._jobs: dict[Future[Any], tuple[Callable[[Any, Any], Any], Sequence[Any], Context]] = {}
+
+    def _start(self) -> None:
+        self._pool = ProcessPoolExecutor(self.workers, mp_context=self._mp, initializer=worker_env,
+                                         initargs=(self.threads, self.max_mb))
+
+    def __enter__(self) -> "LocalExecutor":
+        self._start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        # Ctrl-C or a full disk: let running items finish staging, start no more.
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=exc[0] is not None)
+            self._pool = None
+
+    def context(self, value: Any) -> Context:
+        return Context(uuid.uuid4().hex, pickle.dumps(value, protocol=pickle.HIGHEST_PROTOCOL))
+
+    def submit(self, fn: Callable[[Any, Any], Any], items: Sequence[Any], ctx: Context) -> Future[Any]:
+        assert self._pool is not None, "open the executor first (with ...)"
+        fut = self._pool.submit(_call, fn, list(items), ctx.token, ctx.payload)
+        self._jobs[fut] = (fn, list(items), ctx)
+        return fut
+
+    def wait(self, handles: Collection[Future[Any]]) -> list[tuple[Future[Any], list[Any]]]:
+        finished, _ = wait(handles, return_when=FIRST_COMPLETED)
+        if not any(isinstance(f.exception(), BrokenProcessPool) for f in finished):
+            return [(f, self._result(f)) for f in finished]
+        # Every other future of a broken pool fails too; keep what finished before the death.
+        wait(handles)
+        done = []
+        suspects = []
+        for f in handles:
+            if isinstance(f.exception(), BrokenProcessPool):
+                suspects.append(f)
+            else:
+                done.append((f, self._result(f)))
+        assert self._pool is not None
+        self._pool.shutdown(wait=True)
+        self._start()
+        for f in suspects:
+            fn, items, ctx = self._jobs.pop(f)
+            done.append((f, [self._retry_alone(fn, item, ctx) for item in items]))
+        return done
+
+    def _result(self, f: Future[Any]) -> list[Any]:
+        self._jobs.pop(f, None)
+        return f.result()
+
+    def _retry_alone(self, fn: Callable[[Any, Any], Any], item: Any, ctx: Context) -> Any:
+        """Rerun a suspect in a process of its own, up to max_retries times."""
+        exitcode = None
+        for _ in range(self.max_retries):
+            result, exitcode = self._run_alone(fn, item, ctx)
+            if exitcode is None:
+                return result
+        how = how_it_died(exitcode) if exitcode is not None else "died"
+        return WorkerDied(death_reason(1 + self.max_retries, how, self.max_mb))
+
+    def _run_alone(self, fn: Callable[[Any, Any], Any], item: Any, ctx: Context) -> tuple[Any, int | None]:
+        receiver, sender = self._mp.Pipe(duplex=False)
+        proc = self._mp.Process(target=_alone, args=(sender, fn, item, ctx.token, ctx.payload, self.threads, self.max_mb),
+                                daemon=True)
+        proc.start()
+        sender.close()
+        try:
+            result, died = receiver.recv(), False
+        except EOFError:
+            result, died = None, True
+        finally:
+            receiver.close()
+            proc.join()
+        return (None, proc.exitcode if proc.exitcode is not None else -signal.SIGKILL) if died else (result, None)

@@ -1,0 +1,101 @@
+"""Ray core tasks: the same units of work on an embedded Ray or on a running cluster.
+
+Core tasks rather than Ray Data: a unit writes its own staging files and returns a small record,
+generate needs a feed that reacts to results (a cell stops at N successes), and Data adds nothing
+for a worker that dies; Ray's own `max_retries` reruns a task whose worker died, and a task that
+kills its worker every time comes back as `WorkerDied`. Nothing is uploaded: every node runs the
+installed package, and input paths must be the same on every node (`ref.path` is absolute).
+Ray reuses worker processes, so per-process caches (LIBERO scenes, the generate simulator) stay warm.
+"""
+
+from __future__ import annotations
+
+import os
+import uuid
+from collections.abc import Callable, Collection, Sequence
+from pathlib import Path
+from typing import Any
+
+from annotate.executors.base import Context, WorkerDied, _call, death_reason
+
+_LIMITED = False  # this Ray worker process's memory limit is set
+
+
+def _ray_call(fn: Callable[[Any, Any], Any], items: Sequence[Any], token: str, payload: Any) -> list[Any]:
+    """`_call` in a Ray worker, after the memory limit and thread share the driver forwarded."""
+    global _LIMITED
+    if not _LIMITED:
+        from annotate.executors.local import limit_memory
+
+        mb = int(os.environ.get("HYT_MAX_WORKER_MB", "0") or 0)
+        limit_memory(mb or None)
+        _LIMITED = True
+    return _call(fn, items, token, payload)
+
+
+class RayExecutor:
+    """`workers` CPUs of an embedded Ray, or every CPU of the cluster at `address` ("auto", host:port)."""
+
+    kind = "ray"
+
+    def __init__(self, workers: int, *, address: str | None, max_retries: int, max_worker_mb: int | None) -> None:
+        self.workers = workers
+        self.window = 2 * workers
+        self.address = address
+        self.max_retries = max_retries
+        self.max_mb = max_worker_mb
+        self._remote: Any = None
+
+    def __enter__(self) -> "RayExecutor":
+        try:
+            import ray
+        except ImportError:
+            raise RuntimeError('--executor ray needs Ray: pip install "hyt-annotate[ray]"') from None
+        import annotate
+
+        os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+        # Ray workers are other interpreters: forward what decides their behaviour, nothing else.
+        root = str(Path(annotate.__file__).resolve().parents[1])
+        env = {k: v for k, v in os.environ.items() if k.startswith("HYT_")}
+        env |= {"OMP_NUM_THREADS": "1", "HYT_WORKER_THREADS": "1", "HYT_MAX_WORKER_MB": str(self.max_mb or 0),
+                "PYTHONPATH": os.pathsep.join(filter(None, [root, os.environ.get("PYTHONPATH")]))}
+        common = dict(log_to_driver=False, runtime_env={"env_vars": env}, configure_logging=False)
+        if self.address is None:
+            ray.init(num_cpus=self.workers, include_dashboard=False, _node_ip_address="127.0.0.1", **common)
+        else:
+            try:
+                ray.init(address=self.address, **common)
+            except ConnectionError as exc:
+                raise RuntimeError(f"cannot reach the Ray cluster at --ray-address {self.address} ({exc}); start it "
+                                   "with `ray start --head`, or leave --ray-address out for an embedded Ray") from None
+            self.workers = max(1, int(ray.cluster_resources().get("CPU", 1)))
+            self.window = 2 * self.workers
+        self._remote = ray.remote(num_cpus=1, max_retries=self.max_retries, retry_exceptions=False)(_ray_call)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        import ray
+
+        ray.shutdown()  # an embedded Ray stops; on a cluster the driver only disconnects
+
+    def context(self, value: Any) -> Context:
+        import ray
+
+        return Context(uuid.uuid4().hex, [ray.put(value)])
+
+    def submit(self, fn: Callable[[Any, Any], Any], items: Sequence[Any], ctx: Context) -> Any:
+        return self._remote.remote(fn, list(items), ctx.token, ctx.payload)
+
+    def wait(self, handles: Collection[Any]) -> list[tuple[Any, list[Any] | WorkerDied]]:
+        import ray
+
+        ready, _ = ray.wait(list(handles), num_returns=1)
+        done: list[tuple[Any, list[Any] | WorkerDied]] = []
+        for ref in ready:
+            try:
+                done.append((ref, ray.get(ref)))
+            except (ray.exceptions.WorkerCrashedError, ray.exceptions.NodeDiedError,
+                    ray.exceptions.OutOfMemoryError, ray.exceptions.TaskUnschedulableError) as exc:
+                how = f"died ({type(exc).__name__})"
+                done.append((ref, WorkerDied(death_reason(1 + self.max_retries, how, self.max_mb))))
+        return done
