@@ -242,11 +242,16 @@ def run(
     if out.exists() and any(p.name != ".lock" for p in out.iterdir()) and not _is_ours(out):
         raise UsageError(f"--out {out} is not empty and holds no hyt-annotate dataset; choose another folder")
     keys = [r.key for r in selected]
+    if executor is None:
+        executor = make_executor("local", workers, max_worker_mb=max_worker_mb, preload=[spec.annotate.__module__])
     try:
-        return _run_locked(spec, selected, out, keys, start, console, workers=workers, listed=listed,
-                           listing_rejects=listing_rejects, selection=selection, input_path=input_path,
-                           command=command, file_mb=file_mb, max_worker_mb=max_worker_mb, overwrite=overwrite,
-                           progress=progress, executor=executor)
+        t0 = time.perf_counter()
+        with executor:  # opened first: an executor that cannot start is a usage error, nothing written
+            startup_s = time.perf_counter() - t0
+            return _run_locked(spec, selected, out, keys, start, console, workers=workers, listed=listed,
+                               listing_rejects=listing_rejects, selection=selection, input_path=input_path,
+                               command=command, file_mb=file_mb, max_worker_mb=max_worker_mb, overwrite=overwrite,
+                               progress=progress, executor=executor, startup_s=startup_s)
     except KeyboardInterrupt:
         raise Interrupted(out, _staged(out, keys), len(keys)) from None
     except OSError as exc:
@@ -264,7 +269,7 @@ def _run_locked(spec: SourceSpec, selected: list[EpisodeRef], out: Path, keys: l
                 console: Console, *, workers: int, listed: int, listing_rejects: list[dict[str, str]],
                 selection: dict[str, Any], input_path: Path, command: str, file_mb: float,
                 max_worker_mb: int | None, overwrite: bool, progress: bool,
-                executor: Executor | None = None) -> RunSummary:
+                executor: Executor, startup_s: float) -> RunSummary:
     fingerprint = run_fingerprint(spec, keys, selection)
     with _exclusive(out):
         state = _check_out(out, fingerprint, overwrite)
@@ -288,16 +293,11 @@ def _run_locked(spec: SourceSpec, selected: list[EpisodeRef], out: Path, keys: l
             else:
                 pending.append(ref)
         resumed = len(sidecars)
-        if executor is None:
-            executor = make_executor("local", workers, max_worker_mb=max_worker_mb, preload=[spec.annotate.__module__])
-        timings: dict[str, float] = {}
+        timings: dict[str, float] = {"startup_s": round(startup_s, 3)}
         t0 = time.perf_counter()
-        with executor as ex:
-            timings["startup_s"] = round(time.perf_counter() - t0, 3)
-            t0 = time.perf_counter()
-            worker_s = _map(ex, WorkContext(spec, schema, str(out)), pending, sidecars, console, progress,
-                            total=len(selected), done=resumed)
-            timings["map_s"] = round(time.perf_counter() - t0, 3)
+        worker_s = _map(executor, WorkContext(spec, schema, str(out)), pending, sidecars, console, progress,
+                        total=len(selected), done=resumed)
+        timings["map_s"] = round(time.perf_counter() - t0, 3)
         timings["worker_seconds"] = round(worker_s, 3)
 
         for r in listing_rejects:

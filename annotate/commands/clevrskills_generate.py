@@ -11,6 +11,8 @@ from typing import Annotated, Optional
 import typer
 
 from annotate.commands.common import console, default_workers, fail
+from annotate.commands.common import ExecutorKind, ExecutorOpt, MaxRetries, RayAddress, open_executor
+from annotate.executors.base import DEFAULT_MAX_RETRIES
 
 
 class Task(str, Enum):
@@ -53,6 +55,9 @@ def generate(
     max_steps: Annotated[Optional[int], typer.Option(help="Give up on an episode after this many control steps (default: 60 + 160 per pick-and-place).")] = None,
     overwrite: Annotated[bool, typer.Option(help="Regenerate the task folders this command writes, deleting the demos generated there before (other folders are left alone).")] = False,
     quiet: Annotated[bool, typer.Option(help="No progress bar.")] = False,
+    executor: ExecutorOpt = ExecutorKind.local,
+    ray_address: RayAddress = None,
+    max_retries: MaxRetries = DEFAULT_MAX_RETRIES,
 ) -> None:
     """Generate ClevrSkills-style demos (oracle traces, suction, success checked in physics) on ManiSkill3."""
     from annotate.sim.generate import Cell, GenerateOptions, GenerateUsageError, hyt_composition, run_generate
@@ -75,10 +80,14 @@ def generate(
         fail("--max-steps must be at least 1")
     options = GenerateOptions(seed=seed, images=images, image_size=image_size, start_held=start_held, max_steps=max_steps)
     command = shlex.join(["annotate", *sys.argv[1:]])
+    from annotate.executors.base import ExecutorUnavailable
     from annotate.sim.vulkan import VulkanNotFound
 
+    ex = open_executor(executor, workers, ray_address, max_retries, None, preload=("annotate.sim.generate",))
     try:
-        summary = _run_with_progress(cells, out.resolve(), options, workers, overwrite, command, quiet, run_generate)
+        summary = _run_with_progress(cells, out.resolve(), options, workers, overwrite, command, quiet, run_generate, ex)
+    except ExecutorUnavailable as exc:
+        fail(str(exc))
     except GenerateUsageError as exc:
         fail(str(exc))
     except VulkanNotFound as exc:
@@ -89,7 +98,7 @@ def generate(
     raise typer.Exit(0 if summary.complete else 3)
 
 
-def _run_with_progress(cells, out, options, workers, overwrite, command, quiet, run_generate):  # type: ignore[no-untyped-def]
+def _run_with_progress(cells, out, options, workers, overwrite, command, quiet, run_generate, executor=None):  # type: ignore[no-untyped-def]
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
     import time
 
@@ -104,7 +113,8 @@ def _run_with_progress(cells, out, options, workers, overwrite, command, quiet, 
             rate = written / max(time.perf_counter() - start, 1e-9)
             bar.update(task, completed=written, rate=f"{rate:.2f}", failed=failures)
 
-        return run_generate(cells, out, options, workers=workers, overwrite=overwrite, command=command, progress=progress)
+        return run_generate(cells, out, options, workers=workers, overwrite=overwrite, command=command, progress=progress,
+                            executor=executor)
 
 
 def print_generate_summary(summary) -> None:  # type: ignore[no-untyped-def]

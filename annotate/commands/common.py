@@ -11,7 +11,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from enum import Enum
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated
+from typing import TYPE_CHECKING, Annotated, Optional
 
 import typer
 from rich.console import Console
@@ -34,6 +34,25 @@ MaxWorkerMb = Annotated[int, typer.Option(
     help="Memory limit of each worker process (heap, MiB; 0: none). An episode that needs more is rejected "
          "alone, the rest annotated. Applies with --workers 2 or more.")]
 MIN_WORKER_MB = 256
+
+
+class ExecutorKind(str, Enum):
+    local = "local"
+    ray = "ray"
+
+
+ExecutorOpt = Annotated[ExecutorKind, typer.Option(
+    "--executor",
+    help="Where episodes run. local: a process pool on this machine; ray: Ray tasks, embedded with --workers "
+         "CPUs or on the cluster at --ray-address (pip install \"hyt-annotate[ray]\"). The output is identical.")]
+RayAddress = Annotated[Optional[str], typer.Option(
+    "--ray-address",
+    help="A running Ray cluster to use with --executor ray: auto (the one `ray start` left on this machine) or "
+         "host:port. Input and --out must be at the same path on every node.")]
+MaxRetries = Annotated[int, typer.Option(
+    "--max-retries",
+    help="Retries of an episode whose worker process died (out of memory, killed); after them it is rejected "
+         "with the reason and the rest annotated.")]
 
 
 class Images(str, Enum):
@@ -102,23 +121,56 @@ def select_or_fail(refs: list[EpisodeRef], demos: int | None, seed: int, input_p
         raise  # unreachable: fail() exits
 
 
+def check_executor(executor: ExecutorKind | str, ray_address: str | None, max_retries: int) -> None:
+    """--executor, --ray-address and --max-retries, checked before anything is listed or written."""
+    kind = getattr(executor, "value", executor)
+    if ray_address is not None and kind != "ray":
+        fail("--ray-address needs --executor ray (it names the Ray cluster to run on)")
+    if ray_address is not None and not ray_address.strip():
+        fail("--ray-address is empty; give auto or host:port, or leave it out for an embedded Ray")
+    if max_retries < 0:
+        fail(f"--max-retries must be 0 or more, got {max_retries}")
+    if kind == "ray":
+        import importlib.util
+
+        if importlib.util.find_spec("ray") is None:
+            fail('--executor ray needs Ray, which is not installed: pip install "hyt-annotate[ray]"')
+
+
+def open_executor(executor: ExecutorKind | str, workers: int, ray_address: str | None, max_retries: int,
+                  max_worker_mb: int | None, preload: tuple[str, ...] = ()):  # type: ignore[no-untyped-def]
+    """The executor the options ask for (a usage error, exit 2, for bad ones); not opened yet."""
+    from annotate.executors import make_executor
+
+    check_executor(executor, ray_address, max_retries)
+    return make_executor(getattr(executor, "value", executor), workers, ray_address=ray_address,
+                         max_retries=max_retries, max_worker_mb=max_worker_mb, preload=preload)
+
+
 def run_or_fail(spec: SourceSpec, selected: list[EpisodeRef], *, refs: list[EpisodeRef],
                 listing_rejects: list[dict[str, str]], input_path: Path, out_path: Path, demos: int | None,
                 seed: int, workers: int, file_mb: float, overwrite: bool, quiet: bool,
-                max_worker_mb: int) -> RunSummary:
+                max_worker_mb: int, executor: ExecutorKind | str = "local", ray_address: str | None = None,
+                max_retries: int = 1) -> RunSummary:
     """Run the pipeline for a source command, print the summary, and return it (usage errors exit 2)."""
+    from annotate.executors.base import ExecutorUnavailable
     from annotate.pipeline import Interrupted, OutputError, UsageError, print_summary, run
 
     check_run_options(workers, file_mb)
     if max_worker_mb and max_worker_mb < MIN_WORKER_MB:
         fail(f"--max-worker-mb {max_worker_mb} is too small for a worker to start; give at least {MIN_WORKER_MB}, or 0 for no limit")
+    ex = open_executor(executor, workers, ray_address, max_retries, max_worker_mb or None,
+                       preload=(spec.annotate.__module__,))
     try:
         summary = run(
             spec, selected, out_path, workers=workers, listed=len(refs) + len(listing_rejects),
             listing_rejects=listing_rejects, selection={"demos": demos, "seed": seed}, input_path=input_path,
             command=shlex.join(["annotate", *sys.argv[1:]]), file_mb=file_mb, overwrite=overwrite,
-            max_worker_mb=max_worker_mb or None, console=console, progress=not quiet,
+            max_worker_mb=max_worker_mb or None, console=console, progress=not quiet, executor=ex,
         )
+    except ExecutorUnavailable as exc:
+        fail(str(exc))
+        raise
     except UsageError as exc:
         fail(str(exc))
         raise  # unreachable: fail() exits

@@ -27,6 +27,10 @@ KINDS = ("local", "ray")
 DEFAULT_MAX_RETRIES = 1
 
 
+class ExecutorUnavailable(RuntimeError):
+    """The executor cannot start (Ray missing, the cluster unreachable); nothing was annotated."""
+
+
 @dataclass(frozen=True)
 class WorkerDied:
     """An item whose worker process died every time it ran it."""
@@ -95,6 +99,18 @@ def map_unordered(ex: Executor, fn: Callable[[Any, Any], Any], items: Sequence[A
                     todo.extend([i] for i in reversed(idx))
                 continue
             yield from zip(idx, result, strict=True)
+
+
+def run_one(ex: Executor, fn: Callable[[Any, Any], Any], item: Any, value: Any = None) -> Any:
+    """`fn(item, value)` as one task on an opened executor: its record, or ExecutorUnavailable
+    naming why its worker kept dying."""
+    handle = ex.submit(fn, [item], ex.context(value))
+    while True:
+        for _, result in ex.wait([handle]):
+            res = result if isinstance(result, WorkerDied) else result[0]
+            if isinstance(res, WorkerDied):
+                raise ExecutorUnavailable(res.reason)
+            return res
 
 
 def make_executor(kind: str, workers: int, *, ray_address: str | None = None,

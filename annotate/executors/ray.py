@@ -16,7 +16,7 @@ from collections.abc import Callable, Collection, Sequence
 from pathlib import Path
 from typing import Any
 
-from annotate.executors.base import Context, WorkerDied, _call, death_reason
+from annotate.executors.base import Context, ExecutorUnavailable, WorkerDied, _call, death_reason
 
 _LIMITED = False  # this Ray worker process's memory limit is set
 
@@ -50,7 +50,7 @@ class RayExecutor:
         try:
             import ray
         except ImportError:
-            raise RuntimeError('--executor ray needs Ray: pip install "hyt-annotate[ray]"') from None
+            raise ExecutorUnavailable('--executor ray needs Ray: pip install "hyt-annotate[ray]"') from None
         import annotate
 
         os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
@@ -65,8 +65,8 @@ class RayExecutor:
         else:
             try:
                 ray.init(address=self.address, **common)
-            except ConnectionError as exc:
-                raise RuntimeError(f"cannot reach the Ray cluster at --ray-address {self.address} ({exc}); start it "
+            except Exception as exc:  # no cluster there, a missing auth token, another Ray version
+                raise ExecutorUnavailable(f"cannot reach the Ray cluster at --ray-address {self.address} ({exc}); start it "
                                    "with `ray start --head`, or leave --ray-address out for an embedded Ray") from None
             self.workers = max(1, int(ray.cluster_resources().get("CPU", 1)))
             self.window = 2 * self.workers

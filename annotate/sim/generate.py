@@ -16,12 +16,10 @@ from __future__ import annotations
 
 import fcntl
 import json
-import multiprocessing as mp
 import os
 import shutil
 import time
 from collections.abc import Callable
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -153,6 +151,20 @@ def _ensure_worker(options: GenerateOptions) -> None:
         _init_worker(options)
 
 
+@dataclass(frozen=True)
+class GenContext:
+    """What every seed of a run shares, shipped once per worker."""
+
+    options: GenerateOptions
+    out: str
+
+
+def _run_job_ctx(job: Job, ctx: GenContext) -> dict[str, Any]:
+    """The executors' unit of work: one seed, on this process's simulator (built on first use)."""
+    _ensure_worker(ctx.options)
+    return _run_job(job, ctx.out)
+
+
 def _run_job(job: Job, out_root: str) -> dict[str, Any]:
     """Generate one seed; stage the demo when it succeeds. Returns a small, picklable record."""
     from annotate.sim.maniskill.episode import EpisodeConfig, run_episode
@@ -264,8 +276,10 @@ def run_generate(
     overwrite: bool = False,
     command: str = "annotate clevrskills generate",
     progress: Callable[[int, int, int], None] | None = None,
+    executor: Any = None,
 ) -> GenerateSummary:
-    """Generate the cells' demos into `out`; `progress(written, wanted, failures)` after each seed."""
+    """Generate the cells' demos into `out`; `progress(written, wanted, failures)` after each seed.
+    `executor` (not yet opened) runs the seeds; left out, a local pool of `workers` processes."""
     if not cells or any(c.demos < 1 for c in cells):
         raise GenerateUsageError("ask for at least one demo (--demos >= 1)")
     _check_out(out, options, cells, overwrite)
@@ -278,12 +292,17 @@ def run_generate(
             fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             raise GenerateUsageError(f"another generate run is writing to {out}; wait for it or choose another --out") from None
-        summary = _generate_locked(cells, out, options, workers, command, progress)
+        if executor is None:
+            from annotate.executors import make_executor
+
+            executor = make_executor("local", workers, preload=("annotate.sim.generate",))
+        with executor:
+            summary = _generate_locked(cells, out, options, executor, command, progress)
     (out / LOCK).unlink(missing_ok=True)
     return summary
 
 
-def _generate_locked(cells: list[Cell], out: Path, options: GenerateOptions, workers: int, command: str,
+def _generate_locked(cells: list[Cell], out: Path, options: GenerateOptions, executor: Any, command: str,
                      progress: Callable[[int, int, int], None] | None) -> GenerateSummary:
     for c in cells:
         staging_dir = out / folder_name(c.group, c.num_objects) / STAGING
@@ -334,22 +353,24 @@ def _generate_locked(cells: list[Cell], out: Path, options: GenerateOptions, wor
                 return Job(i, st.cell.group, st.cell.num_objects, seed, st.folder)
         return None
 
-    if workers <= 1:
-        while (job := next_job()) is not None:
-            _ensure_worker(options)  # only once there is something to simulate
-            record(_run_job(job, str(out)))
-    else:
-        ctx = mp.get_context("forkserver")
-        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker, initargs=(options,)) as pool:
-            inflight: set[Future[dict[str, Any]]] = set()
-            while True:
-                while len(inflight) < workers and (job := next_job()) is not None:
-                    inflight.add(pool.submit(_run_job, job, str(out)))
-                if not inflight:
-                    break
-                done, inflight = wait(inflight, return_when=FIRST_COMPLETED)
-                for fut in done:
-                    record(fut.result())
+    from annotate.executors import WorkerDied
+
+    # Seeds are fed one at a time as results come back (a cell stops at N successes); which seeds are
+    # kept depends only on the results, never on the executor or the order they finished in.
+    ctx = executor.context(GenContext(options, str(out)))
+    inflight: dict[Any, Job] = {}
+    while True:
+        while len(inflight) < executor.workers and (job := next_job()) is not None:
+            inflight[executor.submit(_run_job_ctx, [job], ctx)] = job
+        if not inflight:
+            break
+        for handle, results in executor.wait(list(inflight)):
+            job = inflight.pop(handle)
+            res = results if isinstance(results, WorkerDied) else results[0]
+            if isinstance(res, WorkerDied):
+                res = {"cell": job.cell, "seed": job.seed, "status": "failed", "reason": res.reason,
+                       "steps": 0, "seconds": 0.0}
+            record(res)
     for st in states:
         shutil.rmtree(out / st.folder / STAGING, ignore_errors=True)
     elapsed = time.perf_counter() - start

@@ -266,3 +266,9 @@ def generate(options: GenerateOptions, progress: Callable[[int, int, bool], None
                       for k, d in enumerate(demos)},
         })
     return GenerateReport(file, phases_file, len(demos), attempts, failed, time.perf_counter() - start, steps)
+
+
+def generate_task(options: GenerateOptions, _ctx: Any = None) -> GenerateReport:
+    """The whole attempt loop as one executor task (`annotate libero generate --executor ray`): the
+    same demos as inline, no speed-up yet (follow-up: one task per initial state)."""
+    return generate(options)

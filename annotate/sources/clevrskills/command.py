@@ -8,6 +8,8 @@ from typing import Annotated, Optional
 import typer
 
 from annotate.commands.common import AxisCm, FileMb, Images, Overwrite, Quiet, SubsetSeed, check_run_options, listing_interruptible, default_workers, fail, no_episodes, run_or_fail, select_or_fail, MaxWorkerMb
+from annotate.commands.common import ExecutorKind, ExecutorOpt, MaxRetries, RayAddress
+from annotate.executors.base import DEFAULT_MAX_RETRIES
 from annotate.workers import DEFAULT_MAX_WORKER_MB
 
 clevrskills_app = typer.Typer(
@@ -42,6 +44,9 @@ def clevrskills(
     overwrite: Overwrite = False,
     quiet: Quiet = False,
     max_worker_mb: MaxWorkerMb = DEFAULT_MAX_WORKER_MB,
+    executor: ExecutorOpt = ExecutorKind.local,
+    ray_address: RayAddress = None,
+    max_retries: MaxRetries = DEFAULT_MAX_RETRIES,
 ) -> None:
     """Annotate ClevrSkills demos: subtasks from the oracle trace, motion direction, gripper state."""
     if ctx.invoked_subcommand is not None:
@@ -74,5 +79,6 @@ def clevrskills(
     summary = run_or_fail(source.source_spec(options), selected, refs=refs, listing_rejects=listing_rejects,
                           input_path=input_path, out_path=out_path, demos=demos, seed=seed, workers=workers,
                           file_mb=file_mb, overwrite=overwrite, quiet=quiet,
-                          max_worker_mb=max_worker_mb)
+                          max_worker_mb=max_worker_mb, executor=executor, ray_address=ray_address,
+                          max_retries=max_retries)
     raise typer.Exit(summary.exit_code)

@@ -9,6 +9,8 @@ from typing import Annotated, Optional
 import typer
 
 from annotate.commands.common import AxisCm, FileMb, Images, Overwrite, Quiet, SubsetSeed, check_run_options, console, default_workers, listing_interruptible, fail, no_episodes, run_or_fail, select_or_fail, MaxWorkerMb
+from annotate.commands.common import ExecutorKind, ExecutorOpt, MaxRetries, RayAddress, open_executor
+from annotate.executors.base import DEFAULT_MAX_RETRIES
 from annotate.workers import DEFAULT_MAX_WORKER_MB
 from annotate.plan.llm.cli_options import (LLM, LLMBackend, LLMCache, LLMConcurrency, LLMContextTokens, LLMMaxAttempts,
                                       LLMRetries, LLMTimeout, LLMUrl)
@@ -77,6 +79,9 @@ def libero(
     overwrite: Overwrite = False,
     quiet: Quiet = False,
     max_worker_mb: MaxWorkerMb = DEFAULT_MAX_WORKER_MB,
+    executor: ExecutorOpt = ExecutorKind.local,
+    ray_address: RayAddress = None,
+    max_retries: MaxRetries = DEFAULT_MAX_RETRIES,
 ) -> None:
     """Annotate LIBERO demos: simulator replay for boxes and gripper pixels, grounded plan, the paper's CoT."""
     if ctx.invoked_subcommand is not None:
@@ -137,7 +142,8 @@ def libero(
     summary = run_or_fail(source.source_spec(options), selected, refs=refs, listing_rejects=listing_rejects,
                           input_path=input_path, out_path=out_path, demos=demos, seed=seed, workers=workers,
                           file_mb=file_mb, overwrite=overwrite, quiet=quiet,
-                          max_worker_mb=max_worker_mb)
+                          max_worker_mb=max_worker_mb, executor=executor, ray_address=ray_address,
+                          max_retries=max_retries)
     _print_layouts(out_path)
     if planner is not None:
         st = planner.stats
@@ -190,12 +196,16 @@ def generate(
     image_size: Annotated[Optional[int], typer.Option(help="Frame side in pixels. Default: 128 original, 256 openvla.")] = None,
     first_init: Annotated[int, typer.Option(help="First of the task's benchmark initial states to start from.")] = 0,
     max_attempts: Annotated[Optional[int], typer.Option(help="Initial states to try at most. Default: 3 x --demos.")] = None,
+    executor: ExecutorOpt = ExecutorKind.local,
+    ray_address: RayAddress = None,
+    max_retries: MaxRetries = DEFAULT_MAX_RETRIES,
 ) -> None:
     """Scripted waypoint demos of a LIBERO task, in LIBERO's own HDF5 format."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     from annotate.sim.libero.generate import GenerateOptions
     from annotate.sim.libero.generate import generate as run_generate
+    from annotate.executors.base import ExecutorUnavailable
     from annotate.sim.libero.policy import ScriptError
 
     if demos < 1:
@@ -206,11 +216,20 @@ def generate(
                               image_size=image_size, max_attempts=max_attempts, first_init=first_init)
     columns = [TextColumn("[bold]generate"), BarColumn(), MofNCompleteColumn(), TextColumn("attempts {task.fields[attempts]}"),
                TimeElapsedColumn()]
+    ex = open_executor(executor, 1, ray_address, max_retries, None)
     try:
-        with Progress(*columns, console=console) as bar:
+        with ex, Progress(*columns, console=console) as bar:
             job = bar.add_task("generate", total=demos, attempts=0)
-            report = run_generate(options, lambda attempts, kept, ok: bar.update(job, completed=kept, attempts=attempts))
-    except (ValueError, ScriptError) as exc:
+            if ex.kind == "local":
+                report = run_generate(options, lambda attempts, kept, ok: bar.update(job, completed=kept, attempts=attempts))
+            else:  # one task; a Ray worker's cwd is not ours, so the folder goes absolute
+                from dataclasses import replace
+
+                from annotate.executors.base import run_one
+                from annotate.sim.libero.generate import generate_task
+
+                report = run_one(ex, generate_task, replace(options, out=out.resolve()))
+    except (ValueError, ScriptError, ExecutorUnavailable) as exc:
         fail(str(exc))
     if report.kept == 0:
         console.print(f"[bold red]error:[/] no attempt succeeded ({report.attempts} tried, initial states {report.failed_inits}); nothing written")

@@ -10,6 +10,8 @@ from typing import Annotated, Optional
 import typer
 
 from annotate.commands.common import AxisCm, FileMb, Images, Overwrite, Quiet, SubsetSeed, console, check_number, check_run_options, listing_interruptible, default_workers, fail, no_episodes, run_or_fail, select_or_fail, MaxWorkerMb
+from annotate.commands.common import ExecutorKind, ExecutorOpt, MaxRetries, RayAddress
+from annotate.executors.base import DEFAULT_MAX_RETRIES
 from annotate.workers import DEFAULT_MAX_WORKER_MB
 
 SAMPLE_DATASETS = ("lerobot_v3", "plain")
@@ -84,6 +86,9 @@ def teleop(
     overwrite: Overwrite = False,
     quiet: Quiet = False,
     max_worker_mb: MaxWorkerMb = DEFAULT_MAX_WORKER_MB,
+    executor: ExecutorOpt = ExecutorKind.local,
+    ray_address: RayAddress = None,
+    max_retries: MaxRetries = DEFAULT_MAX_RETRIES,
 ) -> None:
     """Annotate teleop demos: 10 Hz steps, [dx, dphi, gripper] actions, gripper keyframes, subtasks and motion."""
     if ctx.invoked_subcommand is not None:
@@ -118,7 +123,7 @@ def teleop(
         fail(str(exc))
     specs = {"timestamp": timestamp, "position": position, "orientation": orientation, "gripper": gripper}
     common = dict(demos=demos, seed=seed, workers=workers, file_mb=file_mb, overwrite=overwrite, quiet=quiet,
-                          max_worker_mb=max_worker_mb)
+                          max_worker_mb=max_worker_mb, executor=executor, ray_address=ray_address, max_retries=max_retries)
     if input is None:
         samples = resource_dir("data_samples") / "teleop"
         base = (out or Path("annotations") / "teleop").resolve()
@@ -128,7 +133,8 @@ def teleop(
 
 
 def _annotate_one(input_path: Path, out_path: Path, specs: dict[str, str | None], settings: dict, *, demos: int | None,
-                  seed: int, workers: int, file_mb: float, overwrite: bool, quiet: bool, max_worker_mb: int) -> int:
+                  seed: int, workers: int, file_mb: float, overwrite: bool, quiet: bool, max_worker_mb: int,
+                  executor: ExecutorKind, ray_address: str | None, max_retries: int) -> int:
     """Annotate one input into one dataset; returns the exit status."""
     from annotate.sources.teleop import source
     from annotate.sources.teleop.columns import ColumnError
@@ -156,6 +162,7 @@ def _annotate_one(input_path: Path, out_path: Path, specs: dict[str, str | None]
     summary = run_or_fail(source.source_spec(options), selected, refs=refs, listing_rejects=listing_rejects,
                           input_path=input_path, out_path=out_path, demos=demos, seed=seed, workers=workers,
                           file_mb=file_mb, overwrite=overwrite, quiet=quiet,
-                          max_worker_mb=max_worker_mb)
+                          max_worker_mb=max_worker_mb, executor=executor, ray_address=ray_address,
+                          max_retries=max_retries)
     print_teleop_summary(filtered_counts(out_path), layout.kind, options, console)
     return summary.exit_code
