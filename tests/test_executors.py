@@ -233,6 +233,7 @@ def test_ray_worker_killed_once_then_every_time(clevr_input, clevr_local, cluste
     same_output(clevr_local, once)
 
     always = tmp_path / "always"
+    (tmp_path / "x").mkdir()
     res = cli("clevrskills", "--input", clevr_input, "--out", always, "--executor", "ray", "--ray-address", address,
               *CLEVR_ARGS, env=env | _kill_env(tmp_path / "x", victim, always=True))
     assert res.returncode == 3, res.stderr

@@ -170,7 +170,10 @@ def _test_kill_hook(item: Any) -> None:
         if not marker or Path(marker).exists():
             return
     if marker:
-        Path(marker).touch()
+        try:
+            Path(marker).touch()
+        except OSError:
+            pass
     os.kill(os.getpid(), signal.SIGKILL)
 
 

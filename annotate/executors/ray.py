@@ -61,7 +61,9 @@ class RayExecutor:
                 "PYTHONPATH": os.pathsep.join(filter(None, [root, os.environ.get("PYTHONPATH")]))}
         common = dict(log_to_driver=False, runtime_env={"env_vars": env}, configure_logging=False)
         if self.address is None:
-            ray.init(num_cpus=self.workers, include_dashboard=False, _node_ip_address="127.0.0.1", **common)
+            # "local": always a new Ray of our own, never a cluster `ray start` left on this machine
+            ray.init(address="local", num_cpus=self.workers, include_dashboard=False, _node_ip_address="127.0.0.1",
+                     **common)
         else:
             try:
                 ray.init(address=self.address, **common)
