@@ -165,9 +165,11 @@ def cluster(tmp_path_factory):
     """`ray start --head` on loopback, 2 CPUs, token authentication on; yields (address, env)."""
     pytest.importorskip("ray")
     home = tmp_path_factory.mktemp("rayhome")
-    env = _env(HOME=str(home))
-    subprocess.run([RAY, "get-auth-token", "--generate"], env=env, check=True, capture_output=True, timeout=120)
-    env["RAY_AUTH_TOKEN_PATH"] = str(home / ".ray" / "auth_token")
+    # The token goes to a HOME of its own; the cluster and drivers keep the real HOME (the Vulkan
+    # driver for generate lives in ~/.cache) and find the token by RAY_AUTH_TOKEN_PATH.
+    subprocess.run([RAY, "get-auth-token", "--generate"], env=_env(HOME=str(home)), check=True, capture_output=True,
+                   timeout=120)
+    env = _env(RAY_AUTH_TOKEN_PATH=str(home / ".ray" / "auth_token"))
     port = _free_port()
     address = f"127.0.0.1:{port}"
     head = subprocess.Popen([RAY, "start", "--head", "--block", "--node-ip-address=127.0.0.1", f"--port={port}",
