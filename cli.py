@@ -1,7 +1,9 @@
 """The `annotate` command line (Typer): one sub-command per source, plus validate and viewers.
 
-Each sub-command lives in annotate/commands/<name>.py; this file only assembles them, so the
-console script `annotate` starts fast and a source's heavy imports load only when it runs.
+One sub-command per registered source (annotate/sources/__init__.py REGISTRY; each source's
+command lives in annotate/sources/<name>/command.py), the generators beneath their source, and the
+tools of annotate/commands/. This file only assembles them, so a new source needs no line here and
+a source's heavy imports load only when it runs.
 
 Exit status: 0 every episode was annotated (or the dataset is valid); 3 some episodes were
 rejected (listed in the summary and in meta/manifest.json); 2 a usage error (bad option,
@@ -16,41 +18,41 @@ from typing import Annotated
 import typer
 
 from annotate import __version__
-from annotate.commands.clevrskills_generate import EPILOG as GENERATE_EPILOG, generate
-from annotate.sources.clevrskills.command import clevrskills_app
-from annotate.sources.teleop.command import teleop_app
+from annotate.commands import GENERATORS, load_generator
+from annotate.commands.help import epilog
 from annotate.commands.hyt import hyt_app
-from annotate.sources.libero.command import libero_app
 from annotate.commands.report import REPORT_EPILOG, report
 from annotate.commands.validate import validate
 from annotate.commands.view import VIEW_EPILOG, view
+from annotate.sources import REGISTRY, load_command
 
 app = typer.Typer(
     name="annotate",
     help="Offline chain-of-thought annotation of robot demonstrations for Hybrid Training (HyT).",
     no_args_is_help=True,
-    rich_markup_mode="rich",
+    rich_markup_mode=None,
     context_settings={"help_option_names": ["-h", "--help"]},
-    epilog=(
-        "Examples:\n\n"
-        "  annotate clevrskills                       # the bundled samples -> ./annotations/clevrskills\n\n"
-        "  annotate clevrskills --input /data/clevrskills --demos 3000 --out runs/cs3000 --workers 8\n\n"
-        "  annotate clevrskills generate --composition hyt --demos 1000 --out demos/\n\n"
-        "  annotate libero --input /data/libero_10 --llm gemma-2-9b --out runs/long\n\n"
-        "  annotate teleop --input /data/xarm_teleop --keyframe-cm 3 --out runs/teleop\n\n"
-        "  annotate validate runs/cs3000\n\n"
-        "  annotate view runs/cs3000 --episode 12\n\n"
-        "  annotate report runs/cs3000                # -> runs/cs3000.report.html\n\n"
-        "  annotate hyt preview runs/cs3000 -n 8\n\n"
-        "Exit status: 0 all annotated / valid, 3 some episodes rejected, 2 usage error, 1 invalid dataset."
+    epilog=epilog(
+        ["annotate clevrskills  # the bundled samples -> ./annotations/clevrskills",
+         "annotate clevrskills --input /data/clevrskills --demos 3000 --out runs/cs3000 --workers 8",
+         "annotate clevrskills generate --composition hyt --demos 3000 --out demos/",
+         "annotate libero --input /data/libero_10 --llm gemma-2-9b --out runs/long",
+         "annotate teleop --input /data/xarm_teleop --keyframe-cm 3 --out runs/teleop",
+         "annotate validate runs/cs3000",
+         "annotate view runs/cs3000 --episode 12",
+         "annotate report runs/cs3000  # -> runs/cs3000.report.html",
+         "annotate hyt preview runs/cs3000 -n 8"],
+        "Exit status: 0 all annotated / valid, 3 some episodes rejected, 2 usage error, 1 invalid dataset.",
     ),
 )
-clevrskills_app.command("generate", epilog=GENERATE_EPILOG)(generate)
-app.add_typer(clevrskills_app, name="clevrskills")
-app.add_typer(teleop_app, name="teleop")
+for _name in REGISTRY:
+    _sub = load_command(_name)
+    if _name in GENERATORS:
+        _generate, _epilog = load_generator(_name)
+        _sub.command("generate", epilog=_epilog)(_generate)
+    app.add_typer(_sub, name=_name)
 app.add_typer(hyt_app, name="hyt")
-app.add_typer(libero_app, name="libero")
-app.command(epilog="Example:\n\n  annotate validate runs/cs3000")(validate)
+app.command(epilog=epilog(["annotate validate runs/cs3000  # exit 0: valid; 1: every problem listed"]))(validate)
 app.command(epilog=VIEW_EPILOG)(view)
 app.command(epilog=REPORT_EPILOG)(report)
 

@@ -1,7 +1,7 @@
 """refs -> workers -> staging -> shards: the run, its resume, its rejects and its progress.
 
 `annotate_episode(ref, options) -> AnnotatedEpisode | EpisodeError` is the unit of work; this
-module maps it over the selected episodes on an executor (inline, a process pool, Ray tasks),
+module maps it over the selected episodes (inline for one worker, a process pool otherwise),
 stages each result, and hands the staged episodes to the writer in the selection's order. A
 rerun of the same command skips every episode whose staged result is still current, so a killed
 run resumes where it stopped and ends with the same shards as an uninterrupted one.
@@ -12,12 +12,13 @@ from __future__ import annotations
 import fcntl
 import hashlib
 import json
+import os
 import shutil
 import time
 import traceback
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
-from dataclasses import dataclass, field
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager, nullcontext
+from dataclasses import dataclass, field, replace
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
@@ -25,13 +26,15 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 from annotate import __version__
 from annotate.shards.dataset import BUILDING, STAGING, DatasetSpec, Staging, assemble, episode_table, read_manifest
-from annotate.episode import AnnotatedEpisode, EpisodeError, EpisodeRef
+from annotate.episode import EpisodeError, EpisodeRef
 from annotate.shards.schema import frame_schema
 from annotate.shards.stats import episode_stats
+from annotate.progress import StepsBar, listening, rate_text
+from annotate.sources.base import SourceSpec, Stage  # noqa: F401  (SourceSpec re-exported: older imports)
 from annotate.subset import composition
 from annotate.executors import Executor, WorkerDied, chunk_size, make_executor, map_unordered
 from annotate.executors.local import DEFAULT_MAX_WORKER_MB, out_of_memory_reason
@@ -59,32 +62,6 @@ class OutputError(Exception):
         self.errno = exc.errno
         self.path = exc.filename or out
         super().__init__(f"cannot write {self.path} ({exc.strerror or exc})")
-
-
-@dataclass(frozen=True)
-class SourceSpec:
-    """A source as the pipeline sees it. `annotate` must be a module-level function (it is
-    shipped to worker processes) and `options` picklable."""
-
-    name: str
-    fps: float
-    robot_type: str
-    dims: dict[str, int]
-    feature_names: dict[str, list[str]]
-    episode_fields: list[str]
-    annotate: Callable[[EpisodeRef, Any], AnnotatedEpisode]
-    options: Any
-    options_dict: dict[str, Any]
-    with_images: bool
-    image_size: int | None
-    extra_fields: tuple[pa.Field, ...] = ()
-    # (height, width, channels) of pass-through image columns that are not --image-size squares.
-    image_shapes: dict[str, tuple[int, int, int]] = field(default_factory=dict)
-    # Episode fields whose values the manifest counts over the annotated episodes ("episode_counts").
-    counted_fields: tuple[str, ...] = ()
-
-    def schema(self) -> pa.Schema:
-        return frame_schema().arrow_schema(self.name, self.dims, self.with_images, self.extra_fields)
 
 
 @dataclass
@@ -122,16 +99,36 @@ def run_fingerprint(spec: SourceSpec, keys: list[str], selection: dict[str, Any]
 
 @dataclass(frozen=True)
 class WorkContext:
-    """What every episode of a run shares, shipped to each worker once (not with every episode)."""
+    """What every episode of a run shares, shipped to each worker once (not with every episode).
+    `progress_dir`: where workers report steps (HYT_PROGRESS_DIR), set per process from here so
+    that it reaches pool and Ray workers started before the bar was."""
 
     spec: SourceSpec
     schema: pa.Schema
     out: str
+    progress_dir: str | None = None
 
 
 def _work_in(ref: EpisodeRef, ctx: WorkContext) -> dict[str, Any]:
     """The executors' unit of work: one episode annotated and staged."""
+    _progress_to(ctx.progress_dir)
     return _work(ref, ctx.spec, ctx.schema, Path(ctx.out))
+
+
+def _progress_to(folder: str | None) -> None:
+    from annotate.progress import ENV
+
+    if folder:
+        os.environ[ENV] = folder
+    else:
+        os.environ.pop(ENV, None)
+
+
+def _stage_in(ref: EpisodeRef, ctx: tuple[Any, Any]) -> Any:
+    """A declared stage's map, as an executor's unit of work (`ctx`: the map and its context; the
+    reduce stays in the driver)."""
+    stage_map, context = ctx
+    return stage_map(ref, context)
 
 
 def _work(ref: EpisodeRef, spec: SourceSpec, schema: pa.Schema, out: Path) -> dict[str, Any]:
@@ -231,10 +228,11 @@ def run(
     overwrite: bool = False,
     console: Console | None = None,
     progress: bool = True,
+    stages: Sequence[Stage] = (),
     executor: Executor | None = None,
 ) -> RunSummary:
     """Annotate `selected` into `out`. `executor` (not yet opened; run opens and closes it) says
-    where episodes run; left out, a local pool of `workers` processes. The bytes are the same."""
+    where episodes and stages run; left out, a local pool of `workers` processes. Same bytes."""
     start = time.perf_counter()
     console = console or Console(stderr=True)
     if out.exists() and not out.is_dir():
@@ -251,7 +249,7 @@ def run(
             return _run_locked(spec, selected, out, keys, start, console, workers=workers, listed=listed,
                                listing_rejects=listing_rejects, selection=selection, input_path=input_path,
                                command=command, file_mb=file_mb, max_worker_mb=max_worker_mb, overwrite=overwrite,
-                               progress=progress, executor=executor, startup_s=startup_s)
+                               progress=progress, stages=stages, executor=executor, startup_s=startup_s)
     except KeyboardInterrupt:
         raise Interrupted(out, _staged(out, keys), len(keys)) from None
     except OSError as exc:
@@ -268,7 +266,7 @@ def _staged(out: Path, keys: list[str]) -> int:
 def _run_locked(spec: SourceSpec, selected: list[EpisodeRef], out: Path, keys: list[str], start: float,
                 console: Console, *, workers: int, listed: int, listing_rejects: list[dict[str, str]],
                 selection: dict[str, Any], input_path: Path, command: str, file_mb: float,
-                max_worker_mb: int | None, overwrite: bool, progress: bool,
+                max_worker_mb: int | None, overwrite: bool, progress: bool, stages: Sequence[Stage],
                 executor: Executor, startup_s: float) -> RunSummary:
     fingerprint = run_fingerprint(spec, keys, selection)
     with _exclusive(out):
@@ -295,6 +293,9 @@ def _run_locked(spec: SourceSpec, selected: list[EpisodeRef], out: Path, keys: l
         resumed = len(sidecars)
         timings: dict[str, float] = {"startup_s": round(startup_s, 3)}
         t0 = time.perf_counter()
+        _run_stages(executor, stages, pending, console, progress)
+        timings["stages_s"] = round(time.perf_counter() - t0, 3)
+        t0 = time.perf_counter()
         worker_s = _map(executor, WorkContext(spec, schema, str(out)), pending, sidecars, console, progress,
                         total=len(selected), done=resumed)
         timings["map_s"] = round(time.perf_counter() - t0, 3)
@@ -309,7 +310,7 @@ def _run_locked(spec: SourceSpec, selected: list[EpisodeRef], out: Path, keys: l
         ok = [sidecars[k] for k in keys if sidecars[k]["status"] == "ok"]
         frames = sum(s["length"] for s in ok)
         elapsed = time.perf_counter() - start
-        done_now = len(pending)
+        done_now = sum(1 for r in pending if sidecars[r.key]["status"] == "ok")  # written, not attempted
         manifest = {
             "tool": "hyt-annotate",
             "tool_version": __version__,
@@ -319,7 +320,7 @@ def _run_locked(spec: SourceSpec, selected: list[EpisodeRef], out: Path, keys: l
             "command": command,
             "options": spec.options_dict,
             "fingerprint": fingerprint,
-            "selection": {**selection, "composition": composition(selected)},
+            "selection": {**selection, "composition": composition(selected, spec.strata), "strata": list(spec.strata.levels)},
             "counts": {"listed": listed, "selected": len(selected), "annotated": len(ok),
                        "rejected": len(rejects), "frames": frames},
             "rejects": rejects,
@@ -328,8 +329,9 @@ def _run_locked(spec: SourceSpec, selected: list[EpisodeRef], out: Path, keys: l
             "source_fingerprints": {s["key"]: s["source_fingerprint"] for s in ok},
             "run": {"executor": executor.kind, "workers": executor.workers, **timings, "started": staging.run().get("started"), "finished": _now(),
                     "resumed_episodes": resumed, "annotated_this_run": done_now,
+                    "rejected_this_run": len(pending) - done_now,
                     "elapsed_s": round(elapsed, 3),
-                    "episodes_per_s": round(done_now / elapsed, 3) if elapsed > 0 else None},
+                    "episodes_per_s": round(len(pending) / elapsed, 3) if elapsed > 0 else None},
         }
         dataset_spec = DatasetSpec(spec.name, spec.fps, spec.robot_type, schema, spec.feature_names,
                                    spec.image_size if spec.with_images else None, file_mb, spec.image_shapes)
@@ -342,30 +344,61 @@ def _run_locked(spec: SourceSpec, selected: list[EpisodeRef], out: Path, keys: l
 def _map(ex: Executor, wc: WorkContext, pending: list[EpisodeRef], sidecars: dict[str, dict[str, Any]],
          console: Console, show: bool, total: int, done: int) -> float:
     """Annotate and stage `pending` on the executor; returns the seconds the workers spent."""
-    columns = [TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-               TextColumn("{task.fields[rate]} episodes/s"), TextColumn("rejected {task.fields[rejected]}"),
-               TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn()]
+    columns = [TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.fields[count]}"),
+               TextColumn("{task.fields[rate]}"), TextColumn("{task.fields[rejected]}"),
+               TimeElapsedColumn(), TextColumn("ETA {task.fields[eta]}")]
     started = time.perf_counter()
     rejected = sum(1 for s in sidecars.values() if s["status"] == "rejected")
     worker_s = 0.0
-    staging = Staging(Path(wc.out))
+    out = Path(wc.out)
+    staging = Staging(out)
     with Progress(*columns, console=console, disable=not show, transient=False) as bar:
-        task = bar.add_task(f"annotate {wc.spec.name}", total=total, completed=done, rate="-", rejected=rejected)
+        task = bar.add_task(f"annotate {wc.spec.name}", total=total, completed=done, rate="-", eta="-:--:--",
+                            count=f"{done}/{total}", rejected=f"rejected {rejected}")
+        steps = StepsBar(bar, len(pending), started, task)
         if not pending:
             return worker_s
-        ctx = ex.context(wc)
-        chunk = chunk_size(len(pending), ex.workers)
-        for i, result in map_unordered(ex, _work_in, pending, ctx, chunk=chunk, window=getattr(ex, "window", None)):
-            if isinstance(result, WorkerDied):
-                ref = pending[i]
-                result = _reject(staging, ref, str(ref.path), result.reason, transient=True)
-            sidecars[result["key"]] = _summary_of(result)
-            worker_s += result.get("seconds", 0.0)
-            rejected += result["status"] == "rejected"
-            n = len(sidecars) - done
-            rate = n / max(time.perf_counter() - started, 1e-9)
-            bar.update(task, advance=1, rate=f"{rate:.1f}", rejected=rejected)
+        progress_dir = out / STAGING / "progress"
+        with listening(progress_dir, steps.poll) if show else nullcontext():
+            wc = replace(wc, progress_dir=str(progress_dir) if show else None)
+            ctx = ex.context(wc)
+            try:
+                chunk = chunk_size(len(pending), ex.workers)
+                for i, result in map_unordered(ex, _work_in, pending, ctx, chunk=chunk, window=getattr(ex, "window", None)):
+                    if isinstance(result, WorkerDied):
+                        ref = pending[i]
+                        result = _reject(staging, ref, str(ref.path), result.reason, transient=True)
+                    sidecars[result["key"]] = _summary_of(result)
+                    worker_s += result.get("seconds", 0.0)
+                    rejected += result["status"] == "rejected"
+                    n = len(sidecars) - done
+                    bar.update(task, advance=1, count=f"{len(sidecars)}/{total}",
+                               rate=rate_text(n, time.perf_counter() - started, "episode"), rejected=f"rejected {rejected}")
+            finally:
+                _progress_to(None)  # inline runs set it in this process
     return worker_s
+
+
+STAGE_BATCH = 256  # episodes a stage maps before it reduces (bounds the results held in memory)
+
+
+def _run_stages(ex: Executor, stages: Sequence[Stage], pending: list[EpisodeRef], console: Console, show: bool) -> None:
+    """Run the source's declared stages over the episodes still to annotate, batch by batch, on
+    the executor: map each ref (None = skip it, and so is one whose worker died: its labelling
+    reports why), then reduce the batch's results in ref order, in the driver. Only pending
+    episodes: a resumed or complete run asks for nothing again."""
+    for stage in stages:
+        columns = [TextColumn(f"[bold]{stage.name}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn()]
+        with Progress(*columns, console=console, disable=not show, transient=False) as bar:
+            task = bar.add_task(stage.name, total=len(pending))
+            ctx = ex.context((stage.map, stage.context))
+            for start in range(0, len(pending), STAGE_BATCH):
+                batch = pending[start:start + STAGE_BATCH]
+                results: list[Any] = [None] * len(batch)
+                for i, r in map_unordered(ex, _stage_in, batch, ctx, window=getattr(ex, "window", None)):
+                    results[i] = None if isinstance(r, WorkerDied) else r
+                stage.reduce([r for r in results if r is not None])
+                bar.update(task, advance=len(batch))
 
 
 def _episode_counts(staging: Staging, keys: list[str], fields: tuple[str, ...]) -> dict[str, dict[str, int]]:
@@ -408,7 +441,8 @@ def print_summary(summary: RunSummary, console: Console) -> None:
     if summary.resumed and not summary.already_complete:
         t.add_row("resumed", f"{summary.resumed} episodes were already staged by an earlier run")
     if not summary.already_complete:
-        t.add_row("throughput", f"{summary.episodes_per_s:.1f} episodes/s, {summary.elapsed_s:.1f} s in all")
+        done = summary.annotated + summary.rejected - summary.resumed
+        t.add_row("throughput", f"{rate_text(done, summary.elapsed_s, 'episode')}, {summary.elapsed_s:.1f} s in all")
     console.print(t)
     for r in summary.rejects[:20]:
         console.print(f"  [red]rejected[/] {r['episode']}: {r['file']}: {r['reason']}")

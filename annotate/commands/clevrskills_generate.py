@@ -10,7 +10,8 @@ from typing import Annotated, Optional
 
 import typer
 
-from annotate.commands.common import console, default_workers, fail
+from annotate.commands.common import Images, Quiet, console, default_workers, fail
+from annotate.commands.help import epilog
 from annotate.commands.common import ExecutorKind, ExecutorOpt, MaxRetries, RayAddress, open_executor
 from annotate.executors.base import DEFAULT_MAX_RETRIES
 
@@ -25,19 +26,17 @@ class Composition(str, Enum):
     hyt = "hyt"
 
 
-EPILOG = (
-    "Examples:\n\n"
-    "  annotate clevrskills generate --task place-on-top --objects 3 --demos 100 --out demos/ --workers 2\n\n"
-    "  annotate clevrskills generate --composition hyt --demos 1000 --out demos/   # per task group 250/500/250 with 2/3/4 objects\n\n"
-    "  annotate clevrskills generate --task stack-tower --objects 4 --demos 20 --no-images --out demos_state/\n\n"
-    "  annotate clevrskills --input demos/ --demos 300                       # then annotate them\n\n"
-    "Demos land in OUT/<task folder>/traj_<seed>/ in ClevrSkills' own layout (e.g. place_on_top_3obj/traj_7).\n"
-    "Seeds --seed, --seed+1, ... are tried per task and object count; the first --demos that succeed in the\n"
-    "simulator are kept, failed seeds are counted and never written, so the same command gives the same demos\n"
-    "for any --workers. Each task folder records its seeds and failures in generate.json; rerunning an\n"
-    "interrupted command keeps what it finished; other commands may add other tasks to the same --out.\n"
-    "Runs offline on the CPU"
-    "(software Vulkan, see scripts/setup.sh) or on a GPU."
+EPILOG = epilog(
+    ["annotate clevrskills generate --task place-on-top --objects 3 --demos 100 --out demos/ --workers 2",
+     "annotate clevrskills generate --composition hyt --demos 3000 --out demos/  # 1000 per task group, 250/500/250 with 2/3/4 objects",
+     "annotate clevrskills generate --task stack-tower --objects 4 --demos 20 --images none --out demos_state/  # state only",
+     "annotate clevrskills --input demos/ --demos 300  # then annotate them"],
+    "Demos land in OUT/<task folder>/traj_<seed>/ in ClevrSkills' own layout (e.g. place_on_top_3obj/traj_7). "
+    "Seeds --seed, --seed+1, ... are tried per task and object count; the first --demos that succeed in the "
+    "simulator are kept, failed seeds are counted and never written, so the same command gives the same demos "
+    "for any --workers. Each task folder records its seeds and failures in generate.json; rerunning an "
+    "interrupted command keeps what it finished; other commands may add other tasks to the same --out. "
+    "Runs offline on the CPU (software Vulkan, see scripts/setup.sh) or on a GPU.",
 )
 
 
@@ -46,15 +45,16 @@ def generate(
     task: Annotated[Optional[Task], typer.Option(help="One task group (with --objects). Either this or --composition.")] = None,
     objects: Annotated[Optional[int], typer.Option(help="Objects in the scene for --task (2-4 as in HyT; up to 8). Default: 3.")] = None,
     composition: Annotated[Optional[Composition], typer.Option(help="hyt: all three task groups, --demos each, split 25% / 50% / 25% over 2 / 3 / 4 objects.")] = None,
-    demos: Annotated[int, typer.Option(help="Successful demos wanted: for --task in total, for --composition per task group.")] = 10,
+    demos: Annotated[int, typer.Option(help="Successful demos wanted in total (as annotate's --demos); --composition splits them equally over the task groups.")] = 10,
     seed: Annotated[int, typer.Option(help="First episode seed; episode i of a task and object count uses seed + i.")] = 0,
     workers: Annotated[int, typer.Option(help="Simulator processes (the demos are identical for any number).")] = default_workers(),
-    images: Annotated[bool, typer.Option("--images/--no-images", help="Render base and hand camera rgb.mp4; --no-images records state only (much faster).")] = True,
+    images: Annotated[Images, typer.Option(help="jpeg: render base and hand camera rgb.mp4 (annotate stores its frames as JPEG); none: state only (much faster; annotate with --images none).")] = Images.jpeg,
     image_size: Annotated[int, typer.Option(help="Camera resolution, pixels (ClevrSkills: 256).")] = 256,
     start_held: Annotated[bool, typer.Option(help="The first object to move starts in the suction cup ('Place ...'; the oracle skips moving to it and picking it).")] = False,
     max_steps: Annotated[Optional[int], typer.Option(help="Give up on an episode after this many control steps (default: 60 + 160 per pick-and-place).")] = None,
-    overwrite: Annotated[bool, typer.Option(help="Regenerate the task folders this command writes, deleting the demos generated there before (other folders are left alone).")] = False,
-    quiet: Annotated[bool, typer.Option(help="No progress bar.")] = False,
+    overwrite: Annotated[bool, typer.Option("--overwrite/--no-overwrite", help="Regenerate the task folders this command writes, deleting the demos generated there before (other folders are left alone).")] = False,
+    quiet: Quiet = False,
+    no_images: Annotated[bool, typer.Option("--no-images", hidden=True, help="Old spelling of --images none.")] = False,
     executor: ExecutorOpt = ExecutorKind.local,
     ray_address: RayAddress = None,
     max_retries: MaxRetries = DEFAULT_MAX_RETRIES,
@@ -75,10 +75,13 @@ def generate(
         fail("--image-size must be at least 16")
     if workers < 1:
         fail("--workers must be at least 1")
+    with_images = images is Images.jpeg and not no_images
+    if composition is not None and demos < 3:
+        fail(f"--demos {demos} with --composition hyt: give at least 3, one per task group (--demos is the total)")
     cells = hyt_composition(demos) if composition is not None else [Cell(task.value, objects, demos)]  # type: ignore[union-attr]
     if max_steps is not None and max_steps < 1:
         fail("--max-steps must be at least 1")
-    options = GenerateOptions(seed=seed, images=images, image_size=image_size, start_held=start_held, max_steps=max_steps)
+    options = GenerateOptions(seed=seed, images=with_images, image_size=image_size, start_held=start_held, max_steps=max_steps)
     command = shlex.join(["annotate", *sys.argv[1:]])
     from annotate.executors.base import ExecutorUnavailable
     from annotate.sim.vulkan import VulkanNotFound
@@ -99,27 +102,37 @@ def generate(
 
 
 def _run_with_progress(cells, out, options, workers, overwrite, command, quiet, run_generate, executor=None):  # type: ignore[no-untyped-def]
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+    import tempfile
     import time
+    from contextlib import nullcontext
+
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from annotate.progress import StepsBar, listening, rate_text
 
     wanted = sum(c.demos for c in cells)
-    columns = [TextColumn("[bold]generate"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[rate]} demos/s"),
-               TextColumn("failed {task.fields[failed]}"), TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn()]
+    columns = [TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.fields[count]}"),
+               TextColumn("{task.fields[rate]}"), TextColumn("{task.fields[rejected]}"), TimeElapsedColumn(),
+               TextColumn("ETA {task.fields[eta]}")]
     start = time.perf_counter()
     with Progress(*columns, console=console, disable=quiet) as bar:
-        task = bar.add_task("generate", total=wanted, rate="-", failed=0)
+        task = bar.add_task("generate", total=wanted, count=f"0/{wanted}", rate="-", rejected="failed 0", eta="-:--:--")
+        steps = StepsBar(bar, wanted, start, task)  # steps of each seed's step budget (it ends on success)
 
         def progress(written: int, total: int, failures: int) -> None:
-            rate = written / max(time.perf_counter() - start, 1e-9)
-            bar.update(task, completed=written, rate=f"{rate:.2f}", failed=failures)
+            bar.update(task, completed=written, count=f"{written}/{wanted}",
+                       rate=rate_text(written, time.perf_counter() - start, "demo"), rejected=f"failed {failures}")
 
-        return run_generate(cells, out, options, workers=workers, overwrite=overwrite, command=command, progress=progress,
-                            executor=executor)
+        with listening(Path(tempfile.mkdtemp(prefix="hyt-progress-")), steps.poll) if not quiet else nullcontext():
+            return run_generate(cells, out, options, workers=workers, overwrite=overwrite, command=command, progress=progress,
+                                executor=executor)
 
 
 def print_generate_summary(summary) -> None:  # type: ignore[no-untyped-def]
     """Counts per task and object count, success rates, throughput and time per simulated step."""
     from rich.table import Table
+
+    from annotate.progress import rate_text
 
     t = Table(title=f"generate -> {summary.out}", box=None)
     for col in ("task", "objs", "written", "tried", "failed", "success", "steps", "error cm"):
@@ -132,7 +145,8 @@ def print_generate_summary(summary) -> None:  # type: ignore[no-untyped-def]
     console.print(t)
     kind = "rendered" if summary.images else "state-only"
     console.print(f"written {summary.written}/{summary.wanted} demos ({summary.kept} kept from an earlier run), "
-                  f"{summary.failures} failed seeds, {summary.elapsed_s:.1f} s: {summary.demos_per_s:.2f} demos/s, "
+                  f"{summary.failures} failed seeds, {summary.elapsed_s:.1f} s: "
+                  f"{rate_text(summary.written - summary.kept, summary.elapsed_s, 'demo')}, "
                   f"{summary.seconds_per_step * 1000:.1f} ms per {kind} step")
     for r in summary.failure_reasons[:10]:
         console.print(f"  [yellow]failed[/] {r['task']} {r['num_objects']} objects, seed {r['seed']}: {r['reason']}")
@@ -141,4 +155,6 @@ def print_generate_summary(summary) -> None:  # type: ignore[no-untyped-def]
     if not summary.complete:
         console.print("[red]fewer demos than asked for[/]: some seeds kept failing; see <task folder>/generate.json for why, or try another --seed")
     else:
-        console.print(f"next: annotate clevrskills --input {summary.out} --out annotations/generated")
+        images = "" if summary.images else " --images none"
+        target = shlex.quote(f"{summary.out}_annotated")
+        console.print(f"next: annotate clevrskills --input {shlex.quote(str(summary.out))} --out {target}{images}", soft_wrap=True)

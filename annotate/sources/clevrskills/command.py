@@ -7,26 +7,27 @@ from typing import Annotated, Optional
 
 import typer
 
-from annotate.commands.common import AxisCm, FileMb, Images, Overwrite, Quiet, SubsetSeed, check_run_options, listing_interruptible, default_workers, fail, no_episodes, run_or_fail, select_or_fail, MaxWorkerMb
-from annotate.commands.common import ExecutorKind, ExecutorOpt, MaxRetries, RayAddress
-from annotate.executors.base import DEFAULT_MAX_RETRIES
+from annotate.commands.help import epilog
+from annotate.commands.common import (AxisCm, FileMb, Images, MaxWorkerMb, Overwrite, Quiet, SubsetSeed, annotate_command,
+                                      check_run_options, default_workers, fail)
 from annotate.workers import DEFAULT_MAX_WORKER_MB
+from annotate.commands.common import ExecutorKind, ExecutorOpt, MaxRetries, RayAddress, open_executor
+from annotate.executors.base import DEFAULT_MAX_RETRIES
 
-clevrskills_app = typer.Typer(
+app = typer.Typer(
     help="Annotate ClevrSkills demos (native traj_* folders) with the oracle's subtasks and motion directions.",
-    rich_markup_mode="rich",
+    rich_markup_mode=None,
 )
 
 
-@clevrskills_app.callback(
+@app.callback(
     invoke_without_command=True,
-    epilog=(
-        "Examples:\n\n"
-        "  annotate clevrskills                                    # bundled data_samples/clevrskills\n\n"
-        "  annotate clevrskills --input /data/clevrskills --demos 3000 --out runs/cs3000 --workers 8\n\n"
-        "  annotate clevrskills --input demos/ --demos 300 --images none   # labels only\n\n"
-        "A killed run resumes when the same command is run again. --demos N takes the same nested,\n"
-        "stratified subset on every machine (300 inside 750 inside 1500 inside 3000)."
+    epilog=epilog(
+        ["annotate clevrskills  # bundled data_samples/clevrskills -> ./annotations/clevrskills",
+         "annotate clevrskills --input /data/clevrskills --demos 3000 --out runs/cs3000 --workers 8",
+         "annotate clevrskills --input demos/ --demos 300 --images none  # labels only"],
+        "A killed run resumes when the same command is run again. --demos N takes the same nested, "
+        "stratified subset on every machine (300 inside 750 inside 1500 inside 3000).",
     ),
 )
 def clevrskills(
@@ -38,7 +39,7 @@ def clevrskills(
     workers: Annotated[int, typer.Option(help="Worker processes (the output is identical for any number).")] = default_workers(),
     images: Annotated[Images, typer.Option(help="jpeg: store the base camera frame per step; none: labels only.")] = Images.jpeg,
     image_size: Annotated[int, typer.Option(help="Side of the stored square frames, pixels.")] = 224,
-    close_cm: Annotated[float, typer.Option(help="Under this distance to the subtask's end the motion word is 'close'.")] = 1.0,
+    close_cm: Annotated[float, typer.Option(help="Under this distance to the subtask's end the motion word is 'close' (no direction).")] = 1.0,
     axis_cm: AxisCm = 1.0,
     file_mb: FileMb = 100.0,
     overwrite: Overwrite = False,
@@ -53,32 +54,18 @@ def clevrskills(
         return
     from annotate.labels.motion import MotionThresholds
     from annotate.resources import resource_dir
-    from annotate.sources.clevrskills import source
 
     check_run_options(workers, file_mb, demos, **{"--close-cm": close_cm, "--axis-cm": axis_cm})
-    input_path = (input or resource_dir("data_samples") / "clevrskills").resolve()
-    out_path = (out or Path("annotations") / "clevrskills").resolve()
     if image_size < 16:
         fail("--image-size must be at least 16")
-    try:
-        thresholds = MotionThresholds(close_cm=close_cm, axis_cm=axis_cm)
-        with listing_interruptible(input_path):
-            refs, listing_rejects = source.list_episodes(input_path)
-    except (ValueError, FileNotFoundError) as exc:
-        fail(str(exc))
-    if not refs:
-        no_episodes(input_path, "traj_* episode folders", listing_rejects)
-    selected = select_or_fail(refs, demos, seed, input_path)
-    from annotate.sources.clevrskills.objects import dataset_objects
-
-    try:
-        objects = dataset_objects(selected)
-    except ValueError as exc:
-        fail(str(exc))
-    options = source.ClevrSkillsOptions(images=images.value, image_size=image_size, thresholds=thresholds, objects=objects)
-    summary = run_or_fail(source.source_spec(options), selected, refs=refs, listing_rejects=listing_rejects,
-                          input_path=input_path, out_path=out_path, demos=demos, seed=seed, workers=workers,
-                          file_mb=file_mb, overwrite=overwrite, quiet=quiet,
-                          max_worker_mb=max_worker_mb, executor=executor, ray_address=ray_address,
-                          max_retries=max_retries)
+    summary = annotate_command(
+        "clevrskills", input_path=(input or resource_dir("data_samples") / "clevrskills").resolve(),
+        out_path=(out or Path("annotations") / "clevrskills").resolve(),
+        settings={"images": images.value, "image_size": image_size,
+                  "thresholds": MotionThresholds(close_cm=close_cm, axis_cm=axis_cm)},
+        demos=demos, seed=seed, workers=workers, file_mb=file_mb, overwrite=overwrite, quiet=quiet,
+        max_worker_mb=max_worker_mb, executor=executor, ray_address=ray_address, max_retries=max_retries)
     raise typer.Exit(summary.exit_code)
+
+
+clevrskills_app = app  # the name cli.py used before the registry

@@ -9,10 +9,12 @@ from typing import Annotated, Optional
 
 import typer
 
-from annotate.commands.common import AxisCm, FileMb, Images, Overwrite, Quiet, SubsetSeed, console, check_number, check_run_options, listing_interruptible, default_workers, fail, no_episodes, run_or_fail, select_or_fail, MaxWorkerMb
-from annotate.commands.common import ExecutorKind, ExecutorOpt, MaxRetries, RayAddress
-from annotate.executors.base import DEFAULT_MAX_RETRIES
+from annotate.commands.help import epilog
+from annotate.commands.common import (AxisCm, FileMb, Images, MaxWorkerMb, Overwrite, Quiet, SubsetSeed, annotate_command,
+                                      check_number, check_run_options, console, default_workers, fail)
 from annotate.workers import DEFAULT_MAX_WORKER_MB
+from annotate.commands.common import ExecutorKind, ExecutorOpt, MaxRetries, RayAddress, open_executor
+from annotate.executors.base import DEFAULT_MAX_RETRIES
 
 SAMPLE_DATASETS = ("lerobot_v3", "plain")
 
@@ -27,28 +29,27 @@ class QuatOrder(str, Enum):
     wxyz = "wxyz"
 
 
-teleop_app = typer.Typer(
+app = typer.Typer(
     help="Annotate teleop pick-and-place demos (LeRobot v3.0 / v2.1 or plain recordings) with the paper's gripper keyframes.",
-    rich_markup_mode="rich",
+    rich_markup_mode=None,
 )
 
 
-@teleop_app.callback(
+@app.callback(
     invoke_without_command=True,
-    epilog=(
-        "Examples:\n\n"
-        "  annotate teleop                                                   # bundled data_samples/teleop -> ./annotations/teleop/<name>\n\n"
-        "  annotate teleop --input /data/xarm_teleop --keyframe-cm 3 --out runs/teleop\n\n"
-        "  annotate teleop --input recs/ --position tcp_x,tcp_y,tcp_z --orientation rx,ry,rz --angles deg \\\n"
-        "      --gripper gripper_pos --gripper-open-value 850 --gripper-closed-value 0\n\n"
-        "  annotate teleop --input lerobot_ds/ --position 'observation.state[0:3]' --orientation 'observation.state[3:7]' \\\n"
-        "      --gripper 'observation.state[7]' --camera observation.images.front\n\n"
-        "Input: a LeRobot v3.0 or v2.1 dataset (meta/info.json), or a folder of per-episode CSV / Parquet\n"
-        "recordings with episodes.jsonl / episodes.csv naming each file and its task (optional 'video': an\n"
-        "mp4 whose frame i is row i). Tasks must read 'place the {obj1} {position} the {obj2}'.\n\n"
-        "Column specs: NAME, NAME[i], NAME[i:j], NAME[entry] (LeRobot names), or a bare entry name of\n"
-        "observation.state. Positions are taken in the robot base frame (+x forward, +y left, +z up);\n"
-        "--axes says otherwise. A killed run resumes when the same command is run again."
+    epilog=epilog(
+        ["annotate teleop  # bundled data_samples/teleop -> ./annotations/teleop/<name>",
+         "annotate teleop --input /data/xarm_teleop --keyframe-cm 3 --out runs/teleop",
+         "annotate teleop --input recs/ --position tcp_x,tcp_y,tcp_z --orientation rx,ry,rz --angles deg "
+         "--gripper gripper_pos --gripper-open-value 850 --gripper-closed-value 0",
+         "annotate teleop --input lerobot_ds/ --position 'observation.state[0:3]' "
+         "--orientation 'observation.state[3:7]' --gripper 'observation.state[7]' --camera observation.images.front"],
+        "Input: a LeRobot v3.0 or v2.1 dataset (meta/info.json), or a folder of per-episode CSV / Parquet "
+        "recordings with episodes.jsonl / episodes.csv naming each file and its task (optional 'video': an "
+        "mp4 whose frame i is row i). Tasks must read 'place the {obj1} {position} the {obj2}'.",
+        "Column specs: NAME, NAME[i], NAME[i:j], NAME[entry] (LeRobot names), or a bare entry name of "
+        "observation.state. Positions are taken in the robot base frame (+x forward, +y left, +z up); "
+        "--axes says otherwise. A killed run resumes when the same command is run again.",
     ),
 )
 def teleop(
@@ -64,11 +65,11 @@ def teleop(
     gripper: Annotated[Optional[str], typer.Option(help="Gripper opening, 1 value. Default: gripper / gripper_opening / ...")] = None,
     angles: Annotated[Angles, typer.Option(help="Unit of roll / pitch / yaw columns.")] = Angles.rad,
     quat_order: Annotated[QuatOrder, typer.Option(help="Component order of a 4-value orientation.")] = QuatOrder.xyzw,
-    gripper_open_value: Annotated[float, typer.Option(help="The gripper reading when fully open.")] = 1.0,
-    gripper_closed_value: Annotated[float, typer.Option(help="The gripper reading when fully closed.")] = 0.0,
+    gripper_open_value: Annotated[Optional[float], typer.Option(help="The gripper reading when fully open. Default: inferred from all the episodes (they start open).")] = None,
+    gripper_closed_value: Annotated[Optional[float], typer.Option(help="The gripper reading when fully closed. Default: inferred from all the episodes.")] = None,
     close_at: Annotated[float, typer.Option(help="Hysteresis: closed once the closure (0 open .. 1 closed) reaches this.")] = 0.25,
     open_at: Annotated[float, typer.Option(help="Hysteresis: open again once the closure falls to this.")] = 0.10,
-    max_attempts: Annotated[int, typer.Option(help="Reject episodes whose successful grasp comes after more attempts than this.")] = 3,
+    max_attempts: Annotated[int, typer.Option("--max-grasp-attempts", "--max-attempts", help="Reject episodes whose successful grasp comes after more grasp attempts than this.")] = 3,
     still_mm: Annotated[float, typer.Option(help="No-motion: |dx| under this on every axis, millimetres ...")] = 0.01,
     still_deg: Annotated[float, typer.Option(help="... and |dphi| under this, degrees ...")] = 0.01,
     still_gripper: Annotated[float, typer.Option(help="... and the closure changes less than this (0..1).")] = 0.05,
@@ -77,7 +78,7 @@ def teleop(
     images: Annotated[Images, typer.Option(help="jpeg: store the camera frame per step; none: labels only.")] = Images.jpeg,
     camera: Annotated[Optional[str], typer.Option(help="The camera written as observation.images.base. Default: the first one.")] = None,
     image_size: Annotated[int, typer.Option(help="Side of the stored square base-camera frames, pixels.")] = 224,
-    close_cm: Annotated[float, typer.Option(help="Under this distance to the subtask's end the motion word is 'close'.")] = 1.0,
+    close_cm: Annotated[float, typer.Option(help="Under this distance to the subtask's end the motion word is 'close' (no direction).")] = 1.0,
     axis_cm: AxisCm = 1.0,
     demos: Annotated[Optional[int], typer.Option(help="Annotate a deterministic subset of N episodes. Default: all.")] = None,
     seed: SubsetSeed = 0,
@@ -108,7 +109,7 @@ def teleop(
         check_number(flag, value, minimum=-math.inf)
     if image_size < 16:
         fail("--image-size must be at least 16")
-    if gripper_open_value == gripper_closed_value:
+    if gripper_open_value is not None and gripper_open_value == gripper_closed_value:
         fail("--gripper-open-value and --gripper-closed-value must differ")
     try:
         settings = dict(
@@ -136,33 +137,29 @@ def _annotate_one(input_path: Path, out_path: Path, specs: dict[str, str | None]
                   seed: int, workers: int, file_mb: float, overwrite: bool, quiet: bool, max_worker_mb: int,
                   executor: ExecutorKind, ray_address: str | None, max_retries: int) -> int:
     """Annotate one input into one dataset; returns the exit status."""
-    from annotate.sources.teleop import source
-    from annotate.sources.teleop.columns import ColumnError
-    from annotate.sources.teleop.layout import LayoutError
     from annotate.sources.teleop.summary import filtered_counts, print_teleop_summary
 
-    try:
-        with listing_interruptible(input_path):
-            layout, refs, listing_rejects = source.open_input(input_path)
-    except LayoutError as exc:
-        fail(str(exc))
-    if not refs:
-        no_episodes(input_path, "episodes", listing_rejects)
-    try:
-        options = source.make_options(layout, specs, **settings)
-    except (ColumnError, ValueError) as exc:
-        fail(f"{input_path}: {exc}")
-    if layout.kind == "plain":
-        partial = [n for n in layout.schema.names if n not in layout.common and n not in options.columns.used()]
-        if partial:
-            console.print(f"[yellow]note[/]: columns not in every episode file are not passed through: {', '.join(partial)}")
-    if settings["images"] == "jpeg" and options.camera is None:
-        console.print(f"[yellow]note[/]: {input_path} has no camera; writing labels only")
-    selected = select_or_fail(refs, demos, seed, input_path)
-    summary = run_or_fail(source.source_spec(options), selected, refs=refs, listing_rejects=listing_rejects,
-                          input_path=input_path, out_path=out_path, demos=demos, seed=seed, workers=workers,
-                          file_mb=file_mb, overwrite=overwrite, quiet=quiet,
-                          max_worker_mb=max_worker_mb, executor=executor, ray_address=ray_address,
-                          max_retries=max_retries)
-    print_teleop_summary(filtered_counts(out_path), layout.kind, options, console)
+    seen: dict = {}
+
+    def notes(options, listing) -> None:
+        """What the user should know about the resolved columns before the run."""
+        layout = seen["layout"] = listing.facts["layout"]
+        seen["options"] = options
+        if listing.facts.get("gripper_note"):
+            console.print(listing.facts["gripper_note"], markup=False)
+        if layout.kind == "plain":
+            partial = [n for n in layout.schema.names if n not in layout.common and n not in options.columns.used()]
+            if partial:
+                console.print(f"[yellow]note[/]: columns not in every episode file are not passed through: {', '.join(partial)}")
+        if settings["images"] == "jpeg" and options.camera is None:
+            console.print(f"[yellow]note[/]: {input_path} has no camera; writing labels only")
+
+    summary = annotate_command(
+        "teleop", input_path=input_path, out_path=out_path, settings={**settings, "columns": specs}, demos=demos,
+        seed=seed, workers=workers, file_mb=file_mb, overwrite=overwrite, quiet=quiet, max_worker_mb=max_worker_mb,
+        executor=executor, ray_address=ray_address, max_retries=max_retries, on_options=notes)
+    print_teleop_summary(filtered_counts(out_path), seen["layout"].kind, seen["options"], console)
     return summary.exit_code
+
+
+teleop_app = app  # the name cli.py used before the registry
