@@ -32,7 +32,8 @@ from annotate import __version__
 from annotate.shards.dataset import BUILDING, STAGING, DatasetSpec, Staging, assemble, episode_table, read_manifest
 from annotate.episode import EpisodeError, EpisodeRef
 from annotate.shards.schema import frame_schema
-from annotate.shards.stats import episode_stats
+from annotate.shards.stats import episode_stats, image_stats_record
+from annotate.shards.schema import IMAGE_TYPE
 from annotate.progress import StepsBar, listening, rate_text
 from annotate.sources.base import SourceSpec, Stage  # noqa: F401  (SourceSpec re-exported: older imports)
 from annotate.subset import composition
@@ -151,8 +152,11 @@ def _work(ref: EpisodeRef, spec: SourceSpec, schema: pa.Schema, out: Path) -> di
         staging.write_reject(ref.key, sidecar)
         return sidecar | {"status": "rejected"}
     stats = {name: episode_stats(np.asarray(ep.columns[name], dtype=np.float64)) for name in ("observation.state", "action")}
+    cameras = {f.name: image_stats_record(table.column(f.name).combine_chunks().field("bytes").to_pylist())
+               for f in schema if f.type == IMAGE_TYPE}
     sidecar = {"key": ref.key, "signature": ref.signature, "task": ep.task, "length": ep.length,
-               "stats": stats, "episode": ep.episode, "seconds": round(time.perf_counter() - start, 4)}
+               "stats": stats, "episode": ep.episode, "seconds": round(time.perf_counter() - start, 4),
+               **({"image_stats": cameras} if cameras else {})}
     staging.write_ok(ref.key, table, sidecar)
     return sidecar | {"status": "ok"}
 

@@ -40,7 +40,7 @@ import pyarrow.parquet as pq
 
 from annotate import __version__
 from annotate.shards.schema import IMAGE_TYPE, feature_shape, frame_schema, hf_feature, is_numeric, leaf_type, lerobot_feature
-from annotate.shards.stats import ImageStats, RunningStats, episode_stats, image_episode_stats
+from annotate.shards.stats import ImageStats, RunningStats, episode_stats, image_episode_stats, staged_image_stats
 
 STAGING = ".staging"
 MANIFEST = "meta/manifest.json"
@@ -323,7 +323,8 @@ def assemble(
             for stat, v in episode_stats(values, feature_shape(f.type)).items():
                 row[f"stats/{f.name}/{stat}"] = v
         for name in cameras:
-            ep_images = image_episode_stats(table.column(name).combine_chunks().field("bytes").to_pylist())
+            ep_images = staged_image_stats(sidecar, name) or image_episode_stats(
+                table.column(name).combine_chunks().field("bytes").to_pylist())
             images[name].merge(ep_images)
             for stat, v in ep_images.to_json().items():
                 row[f"stats/{name}/{stat}"] = v

@@ -15,6 +15,7 @@ sample of each episode's frames (LeRobot's sample size); their quantiles are exa
 from __future__ import annotations
 
 import io
+from typing import Any
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -106,6 +107,25 @@ class ImageStats:
         res = {k: v.reshape(3, 1, 1).tolist() for k, v in out.items()}
         res["count"] = [int(self.images)]
         return res
+
+
+def image_stats_record(jpegs: list[bytes]) -> dict[str, Any]:
+    """An episode's image statistics as its worker stages them: decoding the sampled JPEGs is the
+    costly part of the statistics, so it runs in parallel on the workers, not serially in the
+    writer (which only sums the histograms: the same integers, so the same bytes)."""
+    st = image_episode_stats(jpegs)
+    return {"images": st.images, "hist": st.hist.tolist()}
+
+
+def staged_image_stats(sidecar: dict[str, Any], name: str) -> ImageStats | None:
+    """The image statistics a worker staged for camera `name`, or None (staged by an older version)."""
+    rec = (sidecar.get("image_stats") or {}).get(name)
+    if rec is None:
+        return None
+    hist = np.asarray(rec["hist"], dtype=np.int64)
+    if hist.shape != (3, 256):
+        return None
+    return ImageStats(int(rec["images"]), hist)
 
 
 def image_episode_stats(jpegs: list[bytes]) -> ImageStats:
