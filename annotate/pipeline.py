@@ -12,12 +12,13 @@ from __future__ import annotations
 import fcntl
 import hashlib
 import json
+import os
 import shutil
 import time
 import traceback
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager, nullcontext
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
@@ -31,11 +32,13 @@ from annotate import __version__
 from annotate.shards.dataset import BUILDING, STAGING, DatasetSpec, Staging, assemble, episode_table, read_manifest
 from annotate.episode import EpisodeError, EpisodeRef
 from annotate.shards.schema import frame_schema
-from annotate.shards.stats import episode_stats
+from annotate.shards.stats import episode_stats, image_stats_record
+from annotate.shards.schema import IMAGE_TYPE
 from annotate.progress import StepsBar, listening, rate_text
 from annotate.sources.base import SourceSpec, Stage  # noqa: F401  (SourceSpec re-exported: older imports)
 from annotate.subset import composition
-from annotate.workers import DEFAULT_MAX_WORKER_MB, map_episodes, out_of_memory_reason
+from annotate.executors import Executor, WorkerDied, chunk_size, make_executor, map_unordered
+from annotate.executors.local import DEFAULT_MAX_WORKER_MB, out_of_memory_reason
 
 EXIT_OK, EXIT_USAGE, EXIT_REJECTS = 0, 2, 3
 
@@ -95,6 +98,40 @@ def run_fingerprint(spec: SourceSpec, keys: list[str], selection: dict[str, Any]
     return hashlib.sha256(blob.encode()).hexdigest()[:20]
 
 
+@dataclass(frozen=True)
+class WorkContext:
+    """What every episode of a run shares, shipped to each worker once (not with every episode).
+    `progress_dir`: where workers report steps (HYT_PROGRESS_DIR), set per process from here so
+    that it reaches pool and Ray workers started before the bar was."""
+
+    spec: SourceSpec
+    schema: pa.Schema
+    out: str
+    progress_dir: str | None = None
+
+
+def _work_in(ref: EpisodeRef, ctx: WorkContext) -> dict[str, Any]:
+    """The executors' unit of work: one episode annotated and staged."""
+    _progress_to(ctx.progress_dir)
+    return _work(ref, ctx.spec, ctx.schema, Path(ctx.out))
+
+
+def _progress_to(folder: str | None) -> None:
+    from annotate.progress import ENV
+
+    if folder:
+        os.environ[ENV] = folder
+    else:
+        os.environ.pop(ENV, None)
+
+
+def _stage_in(ref: EpisodeRef, ctx: tuple[Any, Any]) -> Any:
+    """A declared stage's map, as an executor's unit of work (`ctx`: the map and its context; the
+    reduce stays in the driver)."""
+    stage_map, context = ctx
+    return stage_map(ref, context)
+
+
 def _work(ref: EpisodeRef, spec: SourceSpec, schema: pa.Schema, out: Path) -> dict[str, Any]:
     """Annotate and stage one episode (runs in a worker process). Returns its small sidecar."""
     staging = Staging(out)
@@ -115,14 +152,20 @@ def _work(ref: EpisodeRef, spec: SourceSpec, schema: pa.Schema, out: Path) -> di
         staging.write_reject(ref.key, sidecar)
         return sidecar | {"status": "rejected"}
     stats = {name: episode_stats(np.asarray(ep.columns[name], dtype=np.float64)) for name in ("observation.state", "action")}
+    cameras = {f.name: image_stats_record(table.column(f.name).combine_chunks().field("bytes").to_pylist())
+               for f in schema if f.type == IMAGE_TYPE}
     sidecar = {"key": ref.key, "signature": ref.signature, "task": ep.task, "length": ep.length,
-               "stats": stats, "episode": ep.episode, "seconds": round(time.perf_counter() - start, 4)}
+               "stats": stats, "episode": ep.episode, "seconds": round(time.perf_counter() - start, 4),
+               **({"image_stats": cameras} if cameras else {})}
     staging.write_ok(ref.key, table, sidecar)
     return sidecar | {"status": "ok"}
 
 
-def _reject(staging: Staging, ref: EpisodeRef, file: str, reason: str) -> dict[str, Any]:
+def _reject(staging: Staging, ref: EpisodeRef, file: str, reason: str, transient: bool = False) -> dict[str, Any]:
+    """`transient`: the worker died, not the episode's fault for sure; a resumed run tries it again."""
     sidecar = {"key": ref.key, "signature": ref.signature, "file": file, "reason": reason}
+    if transient:
+        sidecar["transient"] = True
     staging.write_reject(ref.key, sidecar)
     return sidecar | {"status": "rejected"}
 
@@ -190,7 +233,10 @@ def run(
     console: Console | None = None,
     progress: bool = True,
     stages: Sequence[Stage] = (),
+    executor: Executor | None = None,
 ) -> RunSummary:
+    """Annotate `selected` into `out`. `executor` (not yet opened; run opens and closes it) says
+    where episodes and stages run; left out, a local pool of `workers` processes. Same bytes."""
     start = time.perf_counter()
     console = console or Console(stderr=True)
     if out.exists() and not out.is_dir():
@@ -198,11 +244,16 @@ def run(
     if out.exists() and any(p.name != ".lock" for p in out.iterdir()) and not _is_ours(out):
         raise UsageError(f"--out {out} is not empty and holds no hyt-annotate dataset; choose another folder")
     keys = [r.key for r in selected]
+    if executor is None:
+        executor = make_executor("local", workers, max_worker_mb=max_worker_mb, preload=[spec.annotate.__module__])
     try:
-        return _run_locked(spec, selected, out, keys, start, console, workers=workers, listed=listed,
-                           listing_rejects=listing_rejects, selection=selection, input_path=input_path,
-                           command=command, file_mb=file_mb, max_worker_mb=max_worker_mb, overwrite=overwrite,
-                           progress=progress, stages=stages)
+        t0 = time.perf_counter()
+        with executor:  # opened first: an executor that cannot start is a usage error, nothing written
+            startup_s = time.perf_counter() - t0
+            return _run_locked(spec, selected, out, keys, start, console, workers=workers, listed=listed,
+                               listing_rejects=listing_rejects, selection=selection, input_path=input_path,
+                               command=command, file_mb=file_mb, max_worker_mb=max_worker_mb, overwrite=overwrite,
+                               progress=progress, stages=stages, executor=executor, startup_s=startup_s)
     except KeyboardInterrupt:
         raise Interrupted(out, _staged(out, keys), len(keys)) from None
     except OSError as exc:
@@ -219,7 +270,8 @@ def _staged(out: Path, keys: list[str]) -> int:
 def _run_locked(spec: SourceSpec, selected: list[EpisodeRef], out: Path, keys: list[str], start: float,
                 console: Console, *, workers: int, listed: int, listing_rejects: list[dict[str, str]],
                 selection: dict[str, Any], input_path: Path, command: str, file_mb: float,
-                max_worker_mb: int | None, overwrite: bool, progress: bool, stages: Sequence[Stage]) -> RunSummary:
+                max_worker_mb: int | None, overwrite: bool, progress: bool, stages: Sequence[Stage],
+                executor: Executor, startup_s: float) -> RunSummary:
     fingerprint = run_fingerprint(spec, keys, selection)
     with _exclusive(out):
         state = _check_out(out, fingerprint, overwrite)
@@ -238,14 +290,20 @@ def _run_locked(spec: SourceSpec, selected: list[EpisodeRef], out: Path, keys: l
         pending: list[EpisodeRef] = []
         for ref in selected:
             sc = staging.sidecar(ref.key)
-            if sc is not None and sc.get("signature") == ref.signature:
+            if sc is not None and sc.get("signature") == ref.signature and not sc.get("transient"):
                 sidecars[ref.key] = _summary_of(sc)
             else:
                 pending.append(ref)
         resumed = len(sidecars)
-        _run_stages(stages, pending, console, progress)
-        _map(spec, schema, out, pending, workers, max_worker_mb, sidecars, console, progress,
-             total=len(selected), done=resumed)
+        timings: dict[str, float] = {"startup_s": round(startup_s, 3)}
+        t0 = time.perf_counter()
+        _run_stages(executor, stages, pending, console, progress)
+        timings["stages_s"] = round(time.perf_counter() - t0, 3)
+        t0 = time.perf_counter()
+        worker_s = _map(executor, WorkContext(spec, schema, str(out)), pending, sidecars, console, progress,
+                        total=len(selected), done=resumed)
+        timings["map_s"] = round(time.perf_counter() - t0, 3)
+        timings["worker_seconds"] = round(worker_s, 3)
 
         for r in listing_rejects:
             r.setdefault("stage", "listing")
@@ -273,7 +331,7 @@ def _run_locked(spec: SourceSpec, selected: list[EpisodeRef], out: Path, keys: l
             **({"episode_counts": _episode_counts(staging, [s["key"] for s in ok], spec.counted_fields)}
                if spec.counted_fields else {}),
             "source_fingerprints": {s["key"]: s["source_fingerprint"] for s in ok},
-            "run": {"workers": workers, "started": staging.run().get("started"), "finished": _now(),
+            "run": {"executor": executor.kind, "workers": executor.workers, **timings, "started": staging.run().get("started"), "finished": _now(),
                     "resumed_episodes": resumed, "annotated_this_run": done_now,
                     "rejected_this_run": len(pending) - done_now,
                     "elapsed_s": round(elapsed, 3),
@@ -287,50 +345,62 @@ def _run_locked(spec: SourceSpec, selected: list[EpisodeRef], out: Path, keys: l
                       time.perf_counter() - start, rejects)
 
 
-def _map(spec: SourceSpec, schema: pa.Schema, out: Path, pending: list[EpisodeRef], workers: int,
-         max_worker_mb: int | None, sidecars: dict[str, dict[str, Any]], console: Console, show: bool, total: int, done: int) -> None:
+def _map(ex: Executor, wc: WorkContext, pending: list[EpisodeRef], sidecars: dict[str, dict[str, Any]],
+         console: Console, show: bool, total: int, done: int) -> float:
+    """Annotate and stage `pending` on the executor; returns the seconds the workers spent."""
     columns = [TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.fields[count]}"),
                TextColumn("{task.fields[rate]}"), TextColumn("{task.fields[rejected]}"),
                TimeElapsedColumn(), TextColumn("ETA {task.fields[eta]}")]
     started = time.perf_counter()
     rejected = sum(1 for s in sidecars.values() if s["status"] == "rejected")
+    worker_s = 0.0
+    out = Path(wc.out)
+    staging = Staging(out)
     with Progress(*columns, console=console, disable=not show, transient=False) as bar:
-        task = bar.add_task(f"annotate {spec.name}", total=total, completed=done, rate="-", eta="-:--:--",
+        task = bar.add_task(f"annotate {wc.spec.name}", total=total, completed=done, rate="-", eta="-:--:--",
                             count=f"{done}/{total}", rejected=f"rejected {rejected}")
         steps = StepsBar(bar, len(pending), started, task)
-
-        def finished(result: dict[str, Any]) -> None:
-            nonlocal rejected
-            sidecars[result["key"]] = _summary_of(result)
-            rejected += result["status"] == "rejected"
-            n = len(sidecars) - done
-            bar.update(task, advance=1, count=f"{len(sidecars)}/{total}",
-                       rate=rate_text(n, time.perf_counter() - started, "episode"), rejected=f"rejected {rejected}")
-
-        with listening(out / STAGING / "progress", steps.poll) if show else nullcontext():
-            if workers <= 1 or len(pending) <= 1:
-                for ref in pending:
-                    finished(_work(ref, spec, schema, out))
-                return
-            staging = Staging(out)
-            map_episodes(_work, pending, (spec, schema, out), workers=workers, max_mb=max_worker_mb, done=finished,
-                         died=lambda ref, reason: _reject(staging, ref, str(ref.path), reason))
+        if not pending:
+            return worker_s
+        progress_dir = out / STAGING / "progress"
+        with listening(progress_dir, steps.poll) if show else nullcontext():
+            wc = replace(wc, progress_dir=str(progress_dir) if show else None)
+            ctx = ex.context(wc)
+            try:
+                chunk = chunk_size(len(pending), ex.workers)
+                for i, result in map_unordered(ex, _work_in, pending, ctx, chunk=chunk, window=getattr(ex, "window", None)):
+                    if isinstance(result, WorkerDied):
+                        ref = pending[i]
+                        result = _reject(staging, ref, str(ref.path), result.reason, transient=True)
+                    sidecars[result["key"]] = _summary_of(result)
+                    worker_s += result.get("seconds", 0.0)
+                    rejected += result["status"] == "rejected"
+                    n = len(sidecars) - done
+                    bar.update(task, advance=1, count=f"{len(sidecars)}/{total}",
+                               rate=rate_text(n, time.perf_counter() - started, "episode"), rejected=f"rejected {rejected}")
+            finally:
+                _progress_to(None)  # inline runs set it in this process
+    return worker_s
 
 
 STAGE_BATCH = 256  # episodes a stage maps before it reduces (bounds the results held in memory)
 
 
-def _run_stages(stages: Sequence[Stage], pending: list[EpisodeRef], console: Console, show: bool) -> None:
-    """Run the source's declared stages over the episodes still to annotate, batch by batch:
-    map each ref (None = skip it; its labelling reports why), then reduce the batch's results in
-    ref order. Only pending episodes: a resumed or complete run asks for nothing again."""
+def _run_stages(ex: Executor, stages: Sequence[Stage], pending: list[EpisodeRef], console: Console, show: bool) -> None:
+    """Run the source's declared stages over the episodes still to annotate, batch by batch, on
+    the executor: map each ref (None = skip it, and so is one whose worker died: its labelling
+    reports why), then reduce the batch's results in ref order, in the driver. Only pending
+    episodes: a resumed or complete run asks for nothing again."""
     for stage in stages:
         columns = [TextColumn(f"[bold]{stage.name}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn()]
         with Progress(*columns, console=console, disable=not show, transient=False) as bar:
             task = bar.add_task(stage.name, total=len(pending))
+            ctx = ex.context((stage.map, stage.context))
             for start in range(0, len(pending), STAGE_BATCH):
                 batch = pending[start:start + STAGE_BATCH]
-                results = [stage.map(ref, stage.context) for ref in batch]
+                results: list[Any] = [None] * len(batch)
+                for i, r in map_unordered(ex, _stage_in, batch, ctx, window=getattr(ex, "window", None)):
+                    results[i] = None if isinstance(r, WorkerDied) else r
                 stage.reduce([r for r in results if r is not None])
                 bar.update(task, advance=len(batch))
 

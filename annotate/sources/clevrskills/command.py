@@ -11,6 +11,8 @@ from annotate.commands.help import epilog
 from annotate.commands.common import (AxisCm, FileMb, Images, MaxWorkerMb, Overwrite, Quiet, SubsetSeed, annotate_command,
                                       check_run_options, default_workers, fail)
 from annotate.workers import DEFAULT_MAX_WORKER_MB
+from annotate.commands.common import ExecutorKind, ExecutorOpt, MaxRetries, RayAddress, open_executor
+from annotate.executors.base import DEFAULT_MAX_RETRIES
 
 app = typer.Typer(
     help="Annotate ClevrSkills demos (native traj_* folders) with the oracle's subtasks and motion directions.",
@@ -43,6 +45,9 @@ def clevrskills(
     overwrite: Overwrite = False,
     quiet: Quiet = False,
     max_worker_mb: MaxWorkerMb = DEFAULT_MAX_WORKER_MB,
+    executor: ExecutorOpt = ExecutorKind.local,
+    ray_address: RayAddress = None,
+    max_retries: MaxRetries = DEFAULT_MAX_RETRIES,
 ) -> None:
     """Annotate ClevrSkills demos: subtasks from the oracle trace, motion direction, gripper state."""
     if ctx.invoked_subcommand is not None:
@@ -59,7 +64,7 @@ def clevrskills(
         settings={"images": images.value, "image_size": image_size,
                   "thresholds": MotionThresholds(close_cm=close_cm, axis_cm=axis_cm)},
         demos=demos, seed=seed, workers=workers, file_mb=file_mb, overwrite=overwrite, quiet=quiet,
-        max_worker_mb=max_worker_mb)
+        max_worker_mb=max_worker_mb, executor=executor, ray_address=ray_address, max_retries=max_retries)
     raise typer.Exit(summary.exit_code)
 
 

@@ -13,6 +13,8 @@ from annotate.commands.help import epilog
 from annotate.commands.common import (AxisCm, FileMb, Images, MaxWorkerMb, Overwrite, Quiet, SubsetSeed, annotate_command,
                                       check_run_options, console, default_workers, fail)
 from annotate.workers import DEFAULT_MAX_WORKER_MB
+from annotate.commands.common import ExecutorKind, ExecutorOpt, MaxRetries, RayAddress, open_executor
+from annotate.executors.base import DEFAULT_MAX_RETRIES
 from annotate.plan.llm.cli_options import (LLM, LLMBackend, LLMCache, LLMConcurrency, LLMContextTokens, LLMMaxAttempts,
                                       LLMRetries, LLMTimeout, LLMUrl)
 from annotate.sources.libero.orientation import Orientation
@@ -79,6 +81,9 @@ def libero(
     overwrite: Overwrite = False,
     quiet: Quiet = False,
     max_worker_mb: MaxWorkerMb = DEFAULT_MAX_WORKER_MB,
+    executor: ExecutorOpt = ExecutorKind.local,
+    ray_address: RayAddress = None,
+    max_retries: MaxRetries = DEFAULT_MAX_RETRIES,
 ) -> None:
     """Annotate LIBERO demos: simulator replay for boxes and gripper pixels, grounded plan, the paper's CoT."""
     if ctx.invoked_subcommand is not None:
@@ -117,7 +122,7 @@ def libero(
                   "horizon": motion_horizon, "thresholds": MotionThresholds(close_cm=close_cm, axis_cm=axis_cm),
                   "planner": planner},
         demos=demos, seed=seed, workers=workers, file_mb=file_mb, overwrite=overwrite, quiet=quiet,
-        max_worker_mb=max_worker_mb)
+        max_worker_mb=max_worker_mb, executor=executor, ray_address=ray_address, max_retries=max_retries)
     _print_layouts(out_path)
     if planner is not None:
         st = planner.stats
@@ -164,12 +169,16 @@ def generate(
     quiet: Quiet = False,
     first_init: Annotated[Optional[int], typer.Option("--first-init", hidden=True, help="Old name of --seed.")] = None,
     max_attempts: Annotated[Optional[int], typer.Option("--max-attempts", hidden=True, help="Old name of --max-init-states.")] = None,
+    executor: ExecutorOpt = ExecutorKind.local,
+    ray_address: RayAddress = None,
+    max_retries: MaxRetries = DEFAULT_MAX_RETRIES,
 ) -> None:
     """Scripted waypoint demos of a LIBERO task, in LIBERO's own HDF5 format."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     from annotate.sim.libero.generate import GenerateOptions
     from annotate.sim.libero.generate import generate as run_generate
+    from annotate.executors.base import ExecutorUnavailable
     from annotate.sim.libero.policy import ScriptError
 
     if demos < 1:
@@ -191,10 +200,19 @@ def generate(
             name = benchmark_task(suite, task)[0]
             if (Path(out) / f"{name}_demo.hdf5").exists():
                 fail(f"--out {out} already holds {name}_demo.hdf5; pass --overwrite to replace it, or choose another --out")
-        with Progress(*columns, console=console, disable=quiet) as bar:
+        ex = open_executor(executor, 1, ray_address, max_retries, None)
+        with ex, Progress(*columns, console=console, disable=quiet) as bar:
             job = bar.add_task("generate", total=demos, attempts=0)
-            report = run_generate(options, lambda attempts, kept, ok: bar.update(job, completed=kept, attempts=attempts))
-    except (ValueError, ScriptError) as exc:
+            if ex.kind == "local":
+                report = run_generate(options, lambda attempts, kept, ok: bar.update(job, completed=kept, attempts=attempts))
+            else:  # one task; a Ray worker's cwd is not ours, so the folder goes absolute
+                from dataclasses import replace
+
+                from annotate.executors.base import run_one
+                from annotate.sim.libero.generate import generate_task
+
+                report = run_one(ex, generate_task, replace(options, out=Path(out).resolve()))
+    except (ValueError, ScriptError, ExecutorUnavailable) as exc:
         fail(str(exc))
     if report.kept == 0:
         console.print(f"[bold red]error:[/] no attempt succeeded ({report.attempts} tried, initial states {report.failed_inits}); nothing written")

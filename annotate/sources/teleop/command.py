@@ -13,6 +13,8 @@ from annotate.commands.help import epilog
 from annotate.commands.common import (AxisCm, FileMb, Images, MaxWorkerMb, Overwrite, Quiet, SubsetSeed, annotate_command,
                                       check_number, check_run_options, console, default_workers, fail)
 from annotate.workers import DEFAULT_MAX_WORKER_MB
+from annotate.commands.common import ExecutorKind, ExecutorOpt, MaxRetries, RayAddress, open_executor
+from annotate.executors.base import DEFAULT_MAX_RETRIES
 
 SAMPLE_DATASETS = ("lerobot_v3", "plain")
 
@@ -85,6 +87,9 @@ def teleop(
     overwrite: Overwrite = False,
     quiet: Quiet = False,
     max_worker_mb: MaxWorkerMb = DEFAULT_MAX_WORKER_MB,
+    executor: ExecutorOpt = ExecutorKind.local,
+    ray_address: RayAddress = None,
+    max_retries: MaxRetries = DEFAULT_MAX_RETRIES,
 ) -> None:
     """Annotate teleop demos: 10 Hz steps, [dx, dphi, gripper] actions, gripper keyframes, subtasks and motion."""
     if ctx.invoked_subcommand is not None:
@@ -119,7 +124,7 @@ def teleop(
         fail(str(exc))
     specs = {"timestamp": timestamp, "position": position, "orientation": orientation, "gripper": gripper}
     common = dict(demos=demos, seed=seed, workers=workers, file_mb=file_mb, overwrite=overwrite, quiet=quiet,
-                          max_worker_mb=max_worker_mb)
+                          max_worker_mb=max_worker_mb, executor=executor, ray_address=ray_address, max_retries=max_retries)
     if input is None:
         samples = resource_dir("data_samples") / "teleop"
         base = (out or Path("annotations") / "teleop").resolve()
@@ -129,7 +134,8 @@ def teleop(
 
 
 def _annotate_one(input_path: Path, out_path: Path, specs: dict[str, str | None], settings: dict, *, demos: int | None,
-                  seed: int, workers: int, file_mb: float, overwrite: bool, quiet: bool, max_worker_mb: int) -> int:
+                  seed: int, workers: int, file_mb: float, overwrite: bool, quiet: bool, max_worker_mb: int,
+                  executor: ExecutorKind, ray_address: str | None, max_retries: int) -> int:
     """Annotate one input into one dataset; returns the exit status."""
     from annotate.sources.teleop.summary import filtered_counts, print_teleop_summary
 
@@ -151,7 +157,7 @@ def _annotate_one(input_path: Path, out_path: Path, specs: dict[str, str | None]
     summary = annotate_command(
         "teleop", input_path=input_path, out_path=out_path, settings={**settings, "columns": specs}, demos=demos,
         seed=seed, workers=workers, file_mb=file_mb, overwrite=overwrite, quiet=quiet, max_worker_mb=max_worker_mb,
-        on_options=notes)
+        executor=executor, ray_address=ray_address, max_retries=max_retries, on_options=notes)
     print_teleop_summary(filtered_counts(out_path), seen["layout"].kind, seen["options"], console)
     return summary.exit_code
 
