@@ -1,10 +1,11 @@
 #!/usr/bin/env bash
 # Set everything up (scripts/setup.sh), annotate the bundled ClevrSkills samples into
 # ./annotations/clevrskills, validate the dataset it wrote, and write its label report
-# (./annotations/clevrskills.report.html; open it in a browser).
+# (./annotations/clevrskills.report.html; open it in a browser). The lerobot 0.6.1 venv that only
+# the compatibility test uses (about 6 GB) is skipped here; scripts/test.sh installs it.
 set -euo pipefail
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
-"$repo/scripts/setup.sh"
+HYT_SETUP_LEROBOT="${HYT_SETUP_LEROBOT:-0}" "$repo/scripts/setup.sh"
 "$repo/.venv/bin/annotate" clevrskills --overwrite
 "$repo/.venv/bin/annotate" validate annotations/clevrskills
 report="$("$repo/.venv/bin/annotate" report annotations/clevrskills)"
