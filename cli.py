@@ -13,6 +13,7 @@ mid-run (the staged episodes are kept for the rerun); 130 interrupted by Ctrl-C.
 
 from __future__ import annotations
 
+import signal
 from typing import Annotated
 
 import typer
@@ -65,6 +66,9 @@ def _root(version: Annotated[bool, typer.Option("--version", help="Print the ver
 
 
 def main() -> None:
+    # Ctrl-C stops a run cleanly and says how to resume (exit 130): make sure it reaches us even when
+    # the shell that started us ignores SIGINT, as a non-interactive shell does for a background job.
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     app()
 
 

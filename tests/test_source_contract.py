@@ -6,6 +6,7 @@ import pytest
 from rich.console import Console
 
 from annotate.episode import EpisodeRef
+from annotate.executors.local import InlineExecutor
 from annotate.pipeline import _run_stages
 from annotate.shards.schema import FieldSpec
 from annotate.sources import REGISTRY, UnknownSource, get_source, load_command
@@ -44,7 +45,7 @@ def test_stages_map_in_ref_order_skip_none_and_reduce_per_batch(monkeypatch):
     monkeypatch.setattr(pipeline, "STAGE_BATCH", 2)
     refs = [EpisodeRef("x", k, Path(k), "") for k in ("a", "b-skip", "c", "d", "e")]
     batches = []
-    _run_stages([Stage("test", _double, 7, batches.append)], refs, Console(quiet=True), False)
+    _run_stages(InlineExecutor(), [Stage("test", _double, 7, batches.append)], refs, Console(quiet=True), False)
     assert batches == [[("a", 7)], [("c", 7), ("d", 7)], [("e", 7)]]
-    _run_stages([Stage("test", _double, 7, batches.append)], [], Console(quiet=True), False)
+    _run_stages(InlineExecutor(), [Stage("test", _double, 7, batches.append)], [], Console(quiet=True), False)
     assert len(batches) == 3  # nothing pending (a resumed or complete run): nothing asked
