@@ -13,12 +13,11 @@ mid-run (the staged episodes are kept for the rerun); 130 interrupted by Ctrl-C.
 
 from __future__ import annotations
 
-import signal
 from typing import Annotated
 
 import typer
 
-from annotate import __version__
+from annotate import __version__, interrupt
 from annotate.commands import GENERATORS, load_generator
 from annotate.commands.help import epilog
 from annotate.commands.hyt import hyt_app
@@ -66,9 +65,8 @@ def _root(version: Annotated[bool, typer.Option("--version", help="Print the ver
 
 
 def main() -> None:
-    # Ctrl-C stops a run cleanly and says how to resume (exit 130): make sure it reaches us even when
-    # the shell that started us ignores SIGINT, as a non-interactive shell does for a background job.
-    signal.signal(signal.SIGINT, signal.default_int_handler)
+    # Ctrl-C stops a run cleanly and says how to resume (exit 130)
+    interrupt.install()
     app()
 
 

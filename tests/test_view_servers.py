@@ -272,7 +272,7 @@ def test_native_viewer_path_streams_the_recording(dataset: Path, private_cache: 
             if received.exists() and received.stat().st_size > 0:
                 try:
                     got = sum(len(read_rrd(received).entities[f"episode/{i}/thought"].temporal_frames()) for i in (0, 2))
-                except (KeyError, ValueError, OSError):
+                except (KeyError, ValueError, OSError, RuntimeError):  # RuntimeError: the viewer is mid-write
                     got = 0
                 if got == expected:
                     break

@@ -22,6 +22,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
+from annotate import interrupt
+
 KINDS = ("local", "ray")
 # Retries of a unit whose worker died (alone, after the death); then it is rejected with the reason.
 DEFAULT_MAX_RETRIES = 1
@@ -87,6 +89,7 @@ def map_unordered(ex: Executor, fn: Callable[[Any, Any], Any], items: Sequence[A
     todo.reverse()  # pop() from the end = submit in item order
     inflight: dict[Handle, list[int]] = {}
     while todo or inflight:
+        interrupt.check()
         while todo and len(inflight) < window:
             idx = todo.pop()
             inflight[ex.submit(fn, [items[i] for i in idx], ctx)] = idx

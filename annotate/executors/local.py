@@ -26,6 +26,7 @@ from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wai
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any
 
+from annotate import interrupt
 from annotate.executors.base import Context, WorkerDied, _call, death_reason
 
 # LIBERO workers (MuJoCo + Mesa) reach 4.4 GB of heap and anonymous mappings, mostly reserved, not
@@ -103,7 +104,11 @@ class InlineExecutor:
         return Context("inline", value)
 
     def submit(self, fn: Callable[[Any, Any], Any], items: Sequence[Any], ctx: Context) -> _Done:
-        return _Done(fn(item, ctx.payload) for item in items)
+        done = _Done()
+        for item in items:
+            interrupt.check()
+            done.append(fn(item, ctx.payload))
+        return done
 
     def wait(self, handles: Collection[_Done]) -> list[tuple[_Done, list[Any]]]:
         return [(h, h) for h in handles]

@@ -56,3 +56,32 @@ def test_ctrl_c_reports_progress_exits_130_and_the_rerun_is_identical(twenty, tm
     res = invoke(*args, "--out", out)
     assert res.exit_code == 0, res.output
     assert_same_dataset(ref, out)
+
+
+def test_a_lost_keyboard_interrupt_still_stops_the_run():
+    """Ctrl-C whose KeyboardInterrupt a library swallows: the run stops at the next episode anyway."""
+    from annotate import interrupt
+    from annotate.executors.base import map_unordered
+    from annotate.executors.local import InlineExecutor
+
+    previous = signal.getsignal(signal.SIGINT)
+    interrupt.install()
+    seen = []
+
+    def work(item, _):
+        if item == 1:
+            try:  # Ctrl-C lands inside a library that catches everything
+                os.kill(os.getpid(), signal.SIGINT)
+                time.sleep(1)
+            except KeyboardInterrupt:
+                pass
+        seen.append(item)
+        return item
+
+    try:
+        with InlineExecutor() as ex, pytest.raises(KeyboardInterrupt):
+            list(map_unordered(ex, work, list(range(5)), ex.context(None), chunk=5))
+        assert seen == [0, 1]
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        interrupt._requested = False

@@ -1,0 +1,36 @@
+"""Ctrl-C as a request that the run honours between units of work, not only as an exception.
+
+Python turns SIGINT into a KeyboardInterrupt at whatever bytecode runs next, and that exception
+can be lost: raised inside a C extension's callback, a `__del__`, a weakref finaliser or a
+library's `except BaseException`, it is printed or dropped and the run goes on to the end. The
+driver's handler therefore also records the request, and the executors check the record between
+units of work, so a run stops within one episode of Ctrl-C whatever swallowed the exception.
+Workers ignore SIGINT (the driver stops the run and reports how far it got).
+"""
+
+from __future__ import annotations
+
+import signal
+from types import FrameType
+
+_requested = False
+
+
+def _on_sigint(signum: int, frame: FrameType | None) -> None:
+    global _requested
+    _requested = True
+    raise KeyboardInterrupt
+
+
+def install() -> None:
+    """Make Ctrl-C stop this process's run (also when the shell that started it ignores SIGINT,
+    as a non-interactive shell does for a background job)."""
+    global _requested
+    _requested = False
+    signal.signal(signal.SIGINT, _on_sigint)
+
+
+def check() -> None:
+    """Raise KeyboardInterrupt if Ctrl-C was pressed since `install`, even if its exception was lost."""
+    if _requested:
+        raise KeyboardInterrupt
