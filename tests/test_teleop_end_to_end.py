@@ -19,7 +19,7 @@ from typer.testing import CliRunner
 from annotate.shards.dataset import iter_episode_tables
 from annotate.resources import resource_dir
 from annotate.synth import teleop as synthetic
-from annotate.sources.teleop.keyframes import closure
+from annotate.labels.gripper import closure
 from annotate.shards.validate import validate_dataset
 from annotate.video import decode_frames
 from cli import app

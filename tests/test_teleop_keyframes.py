@@ -6,14 +6,8 @@ import numpy as np
 import pytest
 
 from annotate.sources.teleop.instruction import parse_instruction
-from annotate.sources.teleop.keyframes import (
-    GripperThresholds,
-    KeyframeError,
-    closure,
-    find_keyframes,
-    hysteresis,
-    subtask_segments,
-)
+from annotate.labels.gripper import GripperThresholds, closure, hysteresis
+from annotate.sources.teleop.keyframes import KeyframeError, find_keyframes, subtask_segments
 
 
 def _ramp(levels: list[tuple[float, int]], ramp: int = 5) -> np.ndarray:

@@ -13,19 +13,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from annotate.labels.gripper import GripperMotion, GripperThresholds, closure, finger_motions, gripper_events
 from annotate.labels.motion import CLOSE, STILL, MotionThresholds, direction_words, displacement_over_horizon
 
-GRIPPER_SPEED = 5e-4  # metres of finger opening per step: below it the fingers are still
-GRIPPER_CHANGE = 0.004  # a closing or opening must change the opening by this much to count
-
-
-@dataclass(frozen=True)
-class GripperSpan:
-    """The fingers closing or opening over steps [start, stop)."""
-
-    start: int
-    stop: int
-    kind: str  # close | open
+PANDA_OPEN = 0.08  # metres between the Panda's fingers when fully open (two 0.04 m joints): closure 0
+# Closed once the fingers are 8 mm in from fully open, open again within 4 mm of it: the 4 mm
+# band is the change the velocity-run detector this replaces required of a closing or opening.
+GRIPPER = GripperThresholds(close_at=0.10, open_at=0.05)
+GRIPPER_SPEED = 5e-4 / PANDA_OPEN  # closure per step (0.5 mm of opening): below it the fingers are still
 
 
 def finger_opening(gripper_qpos: np.ndarray) -> np.ndarray:
@@ -34,35 +29,14 @@ def finger_opening(gripper_qpos: np.ndarray) -> np.ndarray:
     return q[:, 0] - q[:, 1]
 
 
-def gripper_spans(opening: np.ndarray, speed: float = GRIPPER_SPEED, change: float = GRIPPER_CHANGE) -> list[GripperSpan]:
-    """Maximal runs of steps over which the fingers close (or open), merged across one-step
-    pauses, kept when they change the opening by at least `change`. A run that starts at step
-    t began with the action taken at t; it stops at the first step the fingers are still."""
-    w = np.asarray(opening, dtype=np.float64)
-    v = np.diff(w)
-    spans: list[GripperSpan] = []
-    for kind, sign in (("close", -1.0), ("open", 1.0)):
-        moving = sign * v > speed
-        t = 0
-        runs: list[list[int]] = []
-        while t < len(moving):
-            if moving[t]:
-                s = t
-                while t < len(moving) and moving[t]:
-                    t += 1
-                if runs and s - runs[-1][1] <= 1:
-                    runs[-1][1] = t
-                else:
-                    runs.append([s, t])
-            else:
-                t += 1
-        for s, e in runs:
-            if sign * (w[e] - w[s]) >= change:
-                spans.append(GripperSpan(s, e, kind))
-    return sorted(spans, key=lambda sp: sp.start)
+def gripper_spans(opening: np.ndarray) -> list[GripperMotion]:
+    """The steps over which the fingers close or open, from the finger opening in metres: the
+    shared detector's events (labels.gripper), each widened to the steps the fingers move."""
+    c = closure(opening, open_value=PANDA_OPEN, closed_value=0.0)
+    return finger_motions(c, gripper_events(c, GRIPPER), GRIPPER_SPEED)
 
 
-def gripper_words(num_steps: int, spans: list[GripperSpan]) -> np.ndarray:
+def gripper_words(num_steps: int, spans: list[GripperMotion]) -> np.ndarray:
     """'close gripper' / 'open gripper' / '' per step."""
     words = np.full(num_steps, "", dtype=object)
     for sp in spans:
@@ -75,7 +49,7 @@ class Primitives:
     displacement: np.ndarray  # (T, 3) metres over the horizon
     direction: np.ndarray  # (T,) motion-module phrases ("forward left", "close" = not moving)
     text: np.ndarray  # (T,) the MOVE text of each step
-    spans: list[GripperSpan]
+    spans: list[GripperMotion]  # the steps the fingers close / open
 
 
 def motion_primitives(ee_pos: np.ndarray, opening: np.ndarray, horizon: int, thresholds: MotionThresholds) -> Primitives:

@@ -97,7 +97,7 @@ def teleop(
     from annotate.labels.motion import MotionThresholds
     from annotate.resources import resource_dir
     from annotate.sources.teleop.actions import StillTolerance
-    from annotate.sources.teleop.keyframes import GripperThresholds
+    from annotate.labels.gripper import GripperThresholds
 
     check_run_options(workers, file_mb, demos, **{
         "--fps-out": fps_out, "--fps-in": fps_in, "--keyframe-cm": keyframe_cm, "--max-gap-s": max_gap_s,

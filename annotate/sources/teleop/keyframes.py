@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from annotate.episode import Segment
+from annotate.labels.gripper import GripperThresholds, closed_state, gripper_events
 from annotate.sources.teleop.instruction import PlaceInstruction
 from annotate.thoughts.templates import render
 
@@ -33,21 +34,6 @@ SUBTASK_TEMPLATE = "teleop/subtask.j2"
 
 class KeyframeError(ValueError):
     """No usable grasp / release in the gripper signal; the message says which and where."""
-
-
-@dataclass(frozen=True)
-class GripperThresholds:
-    """Hysteresis thresholds on the closure (0 = fully open .. 1 = fully closed)."""
-
-    close_at: float = 0.25
-    open_at: float = 0.10
-    max_attempts: int = 3
-
-    def __post_init__(self) -> None:
-        if not 0.0 <= self.open_at < self.close_at <= 1.0:
-            raise ValueError(f"need 0 <= open_at < close_at <= 1, got open_at={self.open_at}, close_at={self.close_at}")
-        if self.max_attempts < 1:
-            raise ValueError(f"max_attempts must be >= 1, got {self.max_attempts}")
 
 
 @dataclass(frozen=True)
@@ -62,72 +48,25 @@ class Keyframes:
     closed: np.ndarray  # (T+1,) hysteresis state per observation
 
 
-def closure(gripper: np.ndarray, open_value: float, closed_value: float) -> np.ndarray:
-    """The gripper reading mapped to 0 = open .. 1 = closed, whatever the gripper's units."""
-    if open_value == closed_value:
-        raise ValueError("--gripper-open-value and --gripper-closed-value must differ")
-    return (np.asarray(gripper, dtype=np.float64) - open_value) / (closed_value - open_value)
-
-
-def hysteresis(c: np.ndarray, thresholds: GripperThresholds) -> np.ndarray:
-    """Closed/open state per sample; the state starts as the first sample says (closed at or
-    above close_at) and flips only when the other threshold is crossed."""
-    state = np.empty(len(c), dtype=bool)
-    closed = bool(c[0] >= thresholds.close_at)
-    for i, v in enumerate(c):
-        if closed and v <= thresholds.open_at:
-            closed = False
-        elif not closed and v >= thresholds.close_at:
-            closed = True
-        state[i] = closed
-    return state
-
-
-def _midpoint_event(c: np.ndarray, flip: int, lo: int, hi: int, closing: bool) -> int:
-    """The step where the reading crosses halfway between the levels before and after `flip`.
-
-    [lo, flip) is the run before the state change and [flip, hi) the run after it.
-    """
-    before = float(np.median(c[lo:flip]))
-    after = float(np.median(c[flip:hi]))
-    mid = 0.5 * (before + after)
-    past = (c >= mid) if closing else (c <= mid)
-    if past[flip]:
-        # Walk back to the first sample of the stretch past the midpoint that contains `flip`.
-        not_past = np.flatnonzero(~past[lo:flip])
-        return lo + int(not_past[-1]) + 1 if not_past.size else lo
-    ahead = np.flatnonzero(past[flip:hi])
-    return flip + int(ahead[0]) if ahead.size else flip
-
-
 def find_keyframes(c: np.ndarray, positions: np.ndarray, keyframe_cm: float,
                    thresholds: GripperThresholds) -> Keyframes:
     """Grasp, release and keyframes (i)-(iii) from the closure and positions of the T+1
     observations; raise KeyframeError when there is no usable grasp-then-release."""
     c = np.asarray(c, dtype=np.float64)
     p = np.asarray(positions, dtype=np.float64)
-    closed = hysteresis(c, thresholds)
-    flips = np.flatnonzero(np.diff(closed.astype(np.int8))) + 1
-    bounds = np.concatenate([[0], flips, [len(c)]])
-    # Runs of constant state: run r spans [bounds[r], bounds[r+1]).
-    run_closed = [bool(closed[bounds[r]]) for r in range(len(bounds) - 1)]
-
-    intervals: list[tuple[int, int | None]] = []  # (closing run index, opening run index | None)
-    for r, is_closed in enumerate(run_closed):
-        if is_closed and r > 0:
-            intervals.append((r, r + 1 if r + 1 < len(run_closed) else None))
-    released = [(k, r, o) for k, (r, o) in enumerate(intervals) if o is not None]
+    spans = gripper_events(c, thresholds)
+    grasped = [sp for sp in spans if sp.grasp is not None]  # closings seen (not closed from the first step)
+    released = [(k, sp) for k, sp in enumerate(grasped) if sp.release is not None]
     if not released:
-        if run_closed[0] and len(run_closed) > 1:
+        if spans and spans[0].grasp is None and spans[0].stop < len(c):
             raise KeyframeError(
-                f"release before grasp: the gripper starts closed and opens at step {int(bounds[1])} before "
+                f"release before grasp: the gripper starts closed and opens at step {spans[0].stop} before "
                 "any grasp, and no grasp is released after it; if your gripper reads 0 when open, swap "
                 "--gripper-open-value and --gripper-closed-value"
             )
-        if intervals:
-            step = int(bounds[intervals[0][0]])
-            raise KeyframeError(f"no release: the gripper closes at step {step} and never opens again")
-        if run_closed[0]:
+        if grasped:
+            raise KeyframeError(f"no release: the gripper closes at step {grasped[0].start} and never opens again")
+        if spans:
             raise KeyframeError(
                 f"no grasp: the gripper reads closed for the whole episode (closure at least {c.min():.2f}, never down "
                 f"to --open-at {thresholds.open_at:g}); check --gripper-open-value / --gripper-closed-value"
@@ -137,24 +76,19 @@ def find_keyframes(c: np.ndarray, positions: np.ndarray, keyframe_cm: float,
             f"{thresholds.close_at:g}; 0 = --gripper-open-value, 1 = --gripper-closed-value)"
         )
 
-    events = []
-    for k, r, o in released:
-        grasp = _midpoint_event(c, int(bounds[r]), int(bounds[r - 1]), int(bounds[r + 1]), closing=True)
-        release = _midpoint_event(c, int(bounds[o]), int(bounds[r]), int(bounds[o + 1]), closing=False)
-        release = max(release, grasp + 1)
-        events.append((float(np.linalg.norm(p[release] - p[grasp])), k, grasp, release))
+    events = [(float(np.linalg.norm(p[sp.release] - p[sp.grasp])), k, sp.grasp, sp.release) for k, sp in released]
     carry, k, grasp, release = max(events, key=lambda e: (e[0], e[1]))
     attempts = k + 1
     if attempts > thresholds.max_attempts:
         raise KeyframeError(
             f"the grasp that leads to the release is attempt {attempts}, more than --max-attempts "
-            f"{thresholds.max_attempts} (closings at steps {[int(bounds[r]) for r, _ in intervals]})"
+            f"{thresholds.max_attempts} (closings at steps {[sp.start for sp in grasped]})"
         )
     radius = keyframe_cm / 100.0
     near_grasp = int(np.flatnonzero(np.linalg.norm(p[: grasp + 1] - p[grasp], axis=1) <= radius)[0])
     after = np.linalg.norm(p[grasp:release + 1] - p[release], axis=1) <= radius
     near_release = grasp + int(np.flatnonzero(after)[0])
-    return Keyframes(near_grasp, grasp, near_release, release, attempts, closed)
+    return Keyframes(near_grasp, grasp, near_release, release, attempts, closed_state(spans, len(c)))
 
 
 def subtask_segments(kf: Keyframes, num_steps: int, instruction: PlaceInstruction) -> list[Segment]:

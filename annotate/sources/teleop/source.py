@@ -48,7 +48,8 @@ from annotate.sources.teleop.actions import ACTION_NAMES, StillTolerance, filter
 from annotate.sources.teleop.columns import Catalog, ColumnError, Pick, extract, resolve_role
 from annotate.sources.teleop.frames import image_bytes_to_jpeg, video_frames_at, video_frames_by_index
 from annotate.sources.teleop.instruction import InstructionError, parse_instruction
-from annotate.sources.teleop.keyframes import GripperThresholds, KeyframeError, closure, find_keyframes, subtask_segments
+from annotate.labels.gripper import GripperThresholds, closure
+from annotate.sources.teleop.keyframes import KeyframeError, find_keyframes, subtask_segments
 from annotate.sources.teleop.layout import LEROBOT_INDEX_COLUMNS, PLAIN, Camera, InputLayout, LayoutError, detect_kind
 from annotate.sources.teleop.resample import TimestampError, resample
 from annotate.subset import Strata
