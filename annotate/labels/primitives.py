@@ -5,6 +5,10 @@ next `horizon` steps (ECoT's primitive, e.g. "move forward down"); the gripper w
 finger opening itself, not from the commanded action, so a command the fingers do not follow
 (already closed, blocked by an object) says nothing. A step reads e.g. "move up, close gripper",
 "open gripper" or, when nothing moves, "stop".
+
+The grasps and releases are the shared detector's (labels/gripper.py: hysteresis on the closure,
+as teleop's keyframes use it); "close gripper" / "open gripper" cover the steps the fingers move
+at each of them, which is also what the grounded planner reads as a grasp cycle.
 """
 
 from __future__ import annotations

@@ -31,7 +31,8 @@ class PlanningInput:
     goal: list[tuple[str, ...]]  # BDDL goal predicates, e.g. ("On", "akita_black_bowl_1", "plate_1")
     gripper_events: list[tuple[int, str]] = field(default_factory=list)  # (step, "close" | "open")
     # Added for the grounded planner (the LLM planner may ignore them); all per timestep.
-    gripper_spans: list[tuple[int, int, str]] = field(default_factory=list)  # [start, stop) the fingers close / open
+    # [start, stop) the fingers close / open at each grasp / release of labels.gripper's detector
+    gripper_spans: list[tuple[int, int, str]] = field(default_factory=list)
     ee_positions: list[tuple[float, float, float]] = field(default_factory=list)  # gripper position, world frame, metres
     distances: dict[str, list[float]] = field(default_factory=dict)  # gripper -> each object and object part, metres
     bddl: str = ""  # the task's BDDL text (object categories and regions, for wording)

@@ -5,7 +5,9 @@ and each is tied to the episode by evidence the simulator gives:
 
 - a grasp cycle (the fingers close, later open) whose grasped object is the predicate's
   object: On/In(A, B), handle-grasped Open/Close, a knob gripped to be turned. The object
-  grasped is the one nearest the fingers once they have closed.
+  grasped is the one nearest the fingers once they have closed. The cycles are the gripper
+  events of labels/gripper.py (the detector teleop uses), each given as the steps over which
+  the fingers close and open (`PlanningInput.gripper_spans`).
 - for contact goals without a grasp (pushing a drawer, turning a knob): the first step the
   gripper touches the part the predicate names (wooden_cabinet_1_cabinet_middle,
   flat_stove_1_button).
