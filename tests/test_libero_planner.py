@@ -99,6 +99,29 @@ def test_gripper_spans_ignore_jitter_and_merge_short_pauses():
     assert [(s.start, s.stop, s.kind) for s in spans] == [(4, 9, "close"), (12, 14, "open")]
 
 
+def test_bundled_demo_keeps_the_velocity_run_spans():
+    """The shared detector gives the bundled scripted demo the spans the velocity-run detector it
+    replaced found (steps of the recorded finger opening; the replayed one is the same)."""
+    import h5py
+
+    from annotate.labels.primitives import finger_opening
+    from annotate.resources import resource_dir
+
+    [file] = (resource_dir("data_samples") / "libero").rglob("*.hdf5")
+    with h5py.File(file, "r") as f:
+        opening = finger_opening(f["data/demo_0/obs/gripper_states"][()])
+    assert [(s.start, s.stop, s.kind) for s in gripper_spans(opening)] == [(25, 37, "close"), (93, 105, "open")]
+
+
+def test_a_slip_or_a_regrip_while_holding_is_no_gripper_event():
+    """Fingers that give 6 mm (the object slips) or squeeze 6 mm tighter while holding never
+    leave the closed state, so they are neither a release nor a second grasp."""
+    w = np.array([0.079] * 5 + [0.07, 0.05, 0.03, 0.02] + [0.02] * 6 + [0.023, 0.026] + [0.026] * 6
+                 + [0.023, 0.02] + [0.02] * 5 + [0.04, 0.06, 0.078] + [0.079] * 4)
+    spans = [(s.start, s.stop, s.kind) for s in gripper_spans(w)]
+    assert spans == [(4, 8, "close"), (29, 33, "open")]  # the velocity runs add (14, 16, "open"), (22, 24, "close")
+
+
 def test_pick_and_place_subtasks_start_at_the_scripted_phases():
     tr = Track([0.0, -0.2, 0.35])
     bowl, plate = np.array([0.1, 0.1, 0.10]), np.array([0.2, -0.15, 0.12])
