@@ -95,7 +95,7 @@ def hysteresis(c: np.ndarray, thresholds: GripperThresholds) -> np.ndarray:
     c = _checked(c)
     state = np.empty(len(c), dtype=bool)
     closed = bool(c[0] >= thresholds.close_at)
-    for i, v in enumerate(c):
+    for i, v in enumerate(c.tolist()):  # Python floats: the same comparisons, 10x faster than numpy scalars
         if closed and v <= thresholds.open_at:
             closed = False
         elif not closed and v >= thresholds.close_at:
