@@ -16,10 +16,10 @@ import pytest
 from PIL import Image
 from typer.testing import CliRunner
 
+from annotate.labels.gripper import closure
 from annotate.shards.dataset import iter_episode_tables
 from annotate.resources import resource_dir
 from annotate.synth import teleop as synthetic
-from annotate.labels.gripper import closure
 from annotate.shards.validate import validate_dataset
 from annotate.video import decode_frames
 from cli import app

@@ -1,7 +1,8 @@
 """The paper's teleop subtasks from gripper events: grasp, release and three keyframes.
 
-Grasp = the gripper closing, release = it opening. The gripper reading is noisy and ramps over
-several steps, so the open/closed state comes from a hysteresis (closed once the closure passes
+Grasp = the gripper closing, release = it opening, as the shared detector finds them
+(labels/gripper.py, which LIBERO uses too). The gripper reading is noisy and ramps over several
+steps, so the open/closed state comes from a hysteresis (closed once the closure passes
 `close_at`, open again only below `open_at`), and the moment of each event is placed where the
 reading crosses halfway between the level before and the level after it. That midpoint does not
 depend on the thresholds or on the object's width (a gripper holding a thick object stops

@@ -39,6 +39,7 @@ import pyarrow as pa
 
 from annotate import safe_io
 from annotate.episode import AnnotatedEpisode, EpisodeError, EpisodeRef, check_finite
+from annotate.labels.gripper import GripperThresholds, closure
 from annotate.labels.motion import MotionThresholds
 from annotate.shards.schema import IMAGE_TYPE, LEROBOT_LANGUAGE_COLUMNS, frame_schema, lerobot_type
 from annotate.sources.base import Listing, SourceSpec, Stage
@@ -48,7 +49,6 @@ from annotate.sources.teleop.actions import ACTION_NAMES, StillTolerance, filter
 from annotate.sources.teleop.columns import Catalog, ColumnError, Pick, extract, resolve_role
 from annotate.sources.teleop.frames import image_bytes_to_jpeg, video_frames_at, video_frames_by_index
 from annotate.sources.teleop.instruction import InstructionError, parse_instruction
-from annotate.labels.gripper import GripperThresholds, closure
 from annotate.sources.teleop.keyframes import KeyframeError, find_keyframes, subtask_segments
 from annotate.sources.teleop.layout import LEROBOT_INDEX_COLUMNS, PLAIN, Camera, InputLayout, LayoutError, detect_kind
 from annotate.sources.teleop.resample import TimestampError, resample
