@@ -9,11 +9,10 @@ run resumes where it stopped and ends with the same shards as an uninterrupted o
 
 from __future__ import annotations
 
-import fcntl
 import hashlib
 import json
 import os
-import shutil
+import tempfile
 import time
 import traceback
 from collections.abc import Iterator, Sequence
@@ -29,7 +28,9 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 from annotate import __version__
-from annotate.shards.dataset import BUILDING, STAGING, DatasetSpec, Staging, assemble, episode_table, read_manifest
+from annotate.shards.dataset import BUILDING, MANIFEST, STAGING, DatasetSpec, Staging, assemble, episode_table, read_manifest
+from annotate.shards.lock import LockHeld, RunLock
+from annotate.shards.store import LocalStore, Store, open_store
 from annotate.episode import EpisodeError, EpisodeRef
 from annotate.shards.schema import frame_schema
 from annotate.shards.stats import episode_stats, image_stats_record
@@ -50,7 +51,7 @@ class UsageError(Exception):
 class Interrupted(Exception):
     """Ctrl-C: the run stopped; `staged` of `total` episodes are kept for the rerun."""
 
-    def __init__(self, out: Path, staged: int, total: int) -> None:
+    def __init__(self, out: Path | str, staged: int, total: int) -> None:
         self.out, self.staged, self.total = out, staged, total
         super().__init__(f"interrupted: {staged} of {total} episodes staged in {out}; run the same command again to finish")
 
@@ -58,7 +59,7 @@ class Interrupted(Exception):
 class OutputError(Exception):
     """--out cannot be written (read-only, not a folder, disk full); `staged` episodes are kept."""
 
-    def __init__(self, out: Path, exc: OSError, staged: int, total: int) -> None:
+    def __init__(self, out: Path | str, exc: OSError, staged: int, total: int) -> None:
         self.out, self.staged, self.total = out, staged, total
         self.errno = exc.errno
         self.path = exc.filename or out
@@ -67,7 +68,7 @@ class OutputError(Exception):
 
 @dataclass
 class RunSummary:
-    out: Path
+    out: Path | str
     listed: int
     selected: int
     annotated: int
@@ -113,7 +114,7 @@ class WorkContext:
 def _work_in(ref: EpisodeRef, ctx: WorkContext) -> dict[str, Any]:
     """The executors' unit of work: one episode annotated and staged."""
     _progress_to(ctx.progress_dir)
-    return _work(ref, ctx.spec, ctx.schema, Path(ctx.out))
+    return _work(ref, ctx.spec, ctx.schema, ctx.out)
 
 
 def _progress_to(folder: str | None) -> None:
@@ -132,7 +133,7 @@ def _stage_in(ref: EpisodeRef, ctx: tuple[Any, Any]) -> Any:
     return stage_map(ref, context)
 
 
-def _work(ref: EpisodeRef, spec: SourceSpec, schema: pa.Schema, out: Path) -> dict[str, Any]:
+def _work(ref: EpisodeRef, spec: SourceSpec, schema: pa.Schema, out: Path | str) -> dict[str, Any]:
     """Annotate and stage one episode (runs in a worker process). Returns its small sidecar."""
     staging = Staging(out)
     start = time.perf_counter()
@@ -170,56 +171,58 @@ def _reject(staging: Staging, ref: EpisodeRef, file: str, reason: str, transient
     return sidecar | {"status": "rejected"}
 
 
-def _is_ours(out: Path) -> bool:
-    return read_manifest(out) is not None or Staging(out).exists() or (out / BUILDING).exists()
+def _is_ours(out: Path | str | Store) -> bool:
+    store = open_store(out)
+    return (read_manifest(store) is not None or Staging(store).exists()
+            or (store.local_root is not None and (store.local_root / BUILDING).exists()))
 
 
-def _check_out(out: Path, fingerprint: str, overwrite: bool) -> str:
+def _check_out(out: Path | str | Store, fingerprint: str, overwrite: bool) -> str:
     """Decide what to do with the output folder: 'fresh', 'resume' or 'complete'."""
-    manifest = read_manifest(out)
-    staging = Staging(out)
-    ours = _is_ours(out)
+    store = open_store(out)
+    manifest = read_manifest(store)
+    staging = Staging(store)
+    ours = _is_ours(store)
     if overwrite and ours:
+        store.delete(MANIFEST)  # first: a dataset half deleted is never taken for complete
         for name in ("data", "meta", STAGING, BUILDING):
-            shutil.rmtree(out / name, ignore_errors=True)
+            store.delete_tree(name)
         return "fresh"
     if manifest is not None and manifest.get("complete") and not staging.exists():
         if manifest.get("fingerprint") == fingerprint:
             return "complete"
         raise UsageError(
-            f"--out {out} already holds a dataset made with other options or episodes; "
+            f"--out {store.location} already holds a dataset made with other options or episodes; "
             "pass --overwrite to replace it, or choose another --out"
         )
     if staging.exists():
         if staging.run().get("fingerprint") == fingerprint:
             return "resume"
         raise UsageError(
-            f"--out {out} holds an interrupted run with other options or episodes; rerun that "
+            f"--out {store.location} holds an interrupted run with other options or episodes; rerun that "
             "command to finish it, or pass --overwrite to start over"
         )
     return "fresh"
 
 
 @contextmanager
-def _exclusive(out: Path) -> Iterator[None]:
-    """One run per output folder at a time (an advisory lock, removed when the run ends)."""
-    out.mkdir(parents=True, exist_ok=True)
-    lock_path = out / ".lock"
-    with open(lock_path, "w") as lock:
-        try:
-            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            raise UsageError(f"another annotate run is writing to {out}; wait for it or choose another --out") from None
-        try:
-            yield
-        finally:
-            lock_path.unlink(missing_ok=True)
+def _exclusive(store: Store) -> Iterator[None]:
+    """One run per output at a time, on this host or any other (a lease: shards/lock.py)."""
+    try:
+        lock = RunLock(store, what="annotate run")
+        lock.acquire()
+    except LockHeld as exc:
+        raise UsageError(str(exc)) from None
+    try:
+        yield
+    finally:
+        lock.release()
 
 
 def run(
     spec: SourceSpec,
     selected: list[EpisodeRef],
-    out: Path,
+    out: Path | str,
     *,
     workers: int,
     listed: int,
@@ -236,13 +239,15 @@ def run(
     executor: Executor | None = None,
 ) -> RunSummary:
     """Annotate `selected` into `out`. `executor` (not yet opened; run opens and closes it) says
-    where episodes and stages run; left out, a local pool of `workers` processes. Same bytes."""
+    where episodes and stages run; left out, a local pool of `workers` processes. Same bytes.
+    `out`: a folder, or a filesystem URI (s3://bucket/prefix, gs://, file://; shards/store.py)."""
     start = time.perf_counter()
     console = console or Console(stderr=True)
-    if out.exists() and not out.is_dir():
-        raise UsageError(f"--out {out} is a file, not a folder; choose another --out")
-    if out.exists() and any(p.name != ".lock" for p in out.iterdir()) and not _is_ours(out):
-        raise UsageError(f"--out {out} is not empty and holds no hyt-annotate dataset; choose another folder")
+    try:
+        store = open_store(out)
+    except ValueError as exc:
+        raise UsageError(f"--out {out}: {exc}") from None
+    _check_empty_or_ours(store)
     keys = [r.key for r in selected]
     if executor is None:
         executor = make_executor("local", workers, max_worker_mb=max_worker_mb, preload=[spec.annotate.__module__])
@@ -250,7 +255,7 @@ def run(
         t0 = time.perf_counter()
         with executor:  # opened first: an executor that cannot start is a usage error, nothing written
             startup_s = time.perf_counter() - t0
-            return _run_locked(spec, selected, out, keys, start, console, workers=workers, listed=listed,
+            return _run_locked(spec, selected, store, keys, start, console, workers=workers, listed=listed,
                                listing_rejects=listing_rejects, selection=selection, input_path=input_path,
                                command=command, file_mb=file_mb, max_worker_mb=max_worker_mb, overwrite=overwrite,
                                progress=progress, stages=stages, executor=executor, startup_s=startup_s)
@@ -260,14 +265,40 @@ def run(
         raise OutputError(out, exc, _staged(out, keys), len(keys)) from None
 
 
-def _staged(out: Path, keys: list[str]) -> int:
+def _check_empty_or_ours(store: Store) -> None:
+    """A usage error for an --out that is a file, or holds something that is not ours."""
+    root = store.local_root
+    if root is not None and root.exists() and not root.is_dir():
+        raise UsageError(f"--out {store.location} is a file, not a folder; choose another --out")
+    if root is not None and not root.exists():
+        return
+    if _is_ours(store):
+        return
+    if root is not None:
+        foreign = any(p.name != ".lock" for p in root.iterdir())
+    else:
+        try:
+            foreign = any(k != ".lock" for k in store.list(""))
+        except OSError as exc:
+            raise UsageError(f"--out {store.location}: cannot list it ({exc}); check the bucket, the "
+                             "credentials (AWS_* variables) and the endpoint") from None
+    if foreign:
+        raise UsageError(f"--out {store.location} is not empty and holds no hyt-annotate dataset; choose another folder")
+
+
+def _where(store: Store) -> Path | str:
+    """The output as the user named it: a folder's Path, or the URI."""
+    return store.local_root if isinstance(store, LocalStore) else store.location
+
+
+def _staged(out: Path | str | Store, keys: list[str]) -> int:
     try:
         return Staging(out).staged(keys)
     except OSError:
         return 0
 
 
-def _run_locked(spec: SourceSpec, selected: list[EpisodeRef], out: Path, keys: list[str], start: float,
+def _run_locked(spec: SourceSpec, selected: list[EpisodeRef], out: Store, keys: list[str], start: float,
                 console: Console, *, workers: int, listed: int, listing_rejects: list[dict[str, str]],
                 selection: dict[str, Any], input_path: Path, command: str, file_mb: float,
                 max_worker_mb: int | None, overwrite: bool, progress: bool, stages: Sequence[Stage],
@@ -278,7 +309,7 @@ def _run_locked(spec: SourceSpec, selected: list[EpisodeRef], out: Path, keys: l
         if state == "complete":
             m = read_manifest(out)
             c = m["counts"]
-            return RunSummary(out, c["listed"], c["selected"], c["annotated"], c["rejected"], c["frames"],
+            return RunSummary(_where(out), c["listed"], c["selected"], c["annotated"], c["rejected"], c["frames"],
                               resumed=c["annotated"] + c["rejected"], elapsed_s=time.perf_counter() - start,
                               rejects=m["rejects"], already_complete=True)
         staging = Staging(out)
@@ -288,8 +319,9 @@ def _run_locked(spec: SourceSpec, selected: list[EpisodeRef], out: Path, keys: l
 
         sidecars: dict[str, dict[str, Any]] = {}
         pending: list[EpisodeRef] = []
+        staged = staging.sidecars(keys)  # one listing of the staging prefix, not one lookup per episode
         for ref in selected:
-            sc = staging.sidecar(ref.key)
+            sc = staged.get(ref.key)
             if sc is not None and sc.get("signature") == ref.signature and not sc.get("transient"):
                 sidecars[ref.key] = _summary_of(sc)
             else:
@@ -300,7 +332,7 @@ def _run_locked(spec: SourceSpec, selected: list[EpisodeRef], out: Path, keys: l
         _run_stages(executor, stages, pending, console, progress)
         timings["stages_s"] = round(time.perf_counter() - t0, 3)
         t0 = time.perf_counter()
-        worker_s = _map(executor, WorkContext(spec, schema, str(out)), pending, sidecars, console, progress,
+        worker_s = _map(executor, WorkContext(spec, schema, out.location), pending, sidecars, console, progress,
                         total=len(selected), done=resumed)
         timings["map_s"] = round(time.perf_counter() - t0, 3)
         timings["worker_seconds"] = round(worker_s, 3)
@@ -341,7 +373,7 @@ def _run_locked(spec: SourceSpec, selected: list[EpisodeRef], out: Path, keys: l
                                    spec.image_size if spec.with_images else None, file_mb, spec.image_shapes)
         assemble(out, staging, keys, dataset_spec, manifest, spec.episode_fields)
         staging.remove()
-    return RunSummary(out, listed, len(selected), len(ok), len(rejects), frames, resumed,
+    return RunSummary(_where(out), listed, len(selected), len(ok), len(rejects), frames, resumed,
                       time.perf_counter() - start, rejects)
 
 
@@ -354,16 +386,18 @@ def _map(ex: Executor, wc: WorkContext, pending: list[EpisodeRef], sidecars: dic
     started = time.perf_counter()
     rejected = sum(1 for s in sidecars.values() if s["status"] == "rejected")
     worker_s = 0.0
-    out = Path(wc.out)
-    staging = Staging(out)
+    staging = Staging(wc.out)
     with Progress(*columns, console=console, disable=not show, transient=False) as bar:
         task = bar.add_task(f"annotate {wc.spec.name}", total=total, completed=done, rate="-", eta="-:--:--",
                             count=f"{done}/{total}", rejected=f"rejected {rejected}")
         steps = StepsBar(bar, len(pending), started, task)
         if not pending:
             return worker_s
-        progress_dir = out / STAGING / "progress"
-        with listening(progress_dir, steps.poll) if show else nullcontext():
+        root = staging.store.local_root
+        # Step reports are local files: on an object store only this host's workers report them.
+        with (nullcontext(root / STAGING / "progress") if root is not None
+              else tempfile.TemporaryDirectory(prefix="hyt-progress-")) as progress_dir, \
+                (listening(Path(progress_dir), steps.poll) if show else nullcontext()):
             wc = replace(wc, progress_dir=str(progress_dir) if show else None)
             ctx = ex.context(wc)
             try:

@@ -29,7 +29,8 @@ import json
 import os
 import re
 import shutil
-from collections.abc import Iterator
+import tempfile
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -40,6 +41,7 @@ import pyarrow.parquet as pq
 
 from annotate import __version__
 from annotate.shards.schema import IMAGE_TYPE, feature_shape, frame_schema, hf_feature, is_numeric, leaf_type, lerobot_feature
+from annotate.shards.store import LocalStore, Store, open_store
 from annotate.shards.stats import ImageStats, RunningStats, episode_stats, image_episode_stats, staged_image_stats
 
 STAGING = ".staging"
@@ -90,7 +92,11 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
 
 
 def atomic_write_json(path: Path, obj: Any) -> None:
-    atomic_write_bytes(path, (json.dumps(obj, indent=2, sort_keys=False) + "\n").encode())
+    atomic_write_bytes(path, _json_bytes(obj))
+
+
+def _json_bytes(obj: Any) -> bytes:
+    return (json.dumps(obj, indent=2, sort_keys=False) + "\n").encode()
 
 
 # --------------------------------------------------------------------------- columns -> Arrow
@@ -152,57 +158,73 @@ def episode_slug(key: str) -> str:
 
 
 class Staging:
-    """Per-episode results of a run in progress, in <out>/.staging/."""
+    """Per-episode results of a run in progress, under <out>/.staging/ on the run's store (a local
+    folder or an object store every worker sees)."""
 
-    def __init__(self, out: Path) -> None:
-        self.dir = out / STAGING
-        self.episodes = self.dir / "episodes"
-        self.run_file = self.dir / "run.json"
+    def __init__(self, out: Path | str | Store) -> None:
+        self.store = open_store(out)
+        self.dir = f"{STAGING}/episodes"
+        self.run_key = f"{STAGING}/run.json"
 
     def exists(self) -> bool:
-        return self.run_file.exists()
+        return self.store.exists(self.run_key)
 
     def begin(self, run: dict[str, Any]) -> None:
-        self.episodes.mkdir(parents=True, exist_ok=True)
-        atomic_write_json(self.run_file, run)
+        if self.store.local_root is not None:
+            (self.store.local_root / self.dir).mkdir(parents=True, exist_ok=True)
+        self.store.write_bytes(self.run_key, _json_bytes(run))
 
     def run(self) -> dict[str, Any]:
-        return json.loads(self.run_file.read_text())
+        return json.loads(self.store.read_bytes(self.run_key))
+
+    def _key(self, key: str, ext: str) -> str:
+        return f"{self.dir}/{episode_slug(key)}.{ext}"
 
     def sidecar(self, key: str) -> dict[str, Any] | None:
-        path = self.episodes / f"{episode_slug(key)}.json"
         try:
-            return json.loads(path.read_text())
+            return json.loads(self.store.read_bytes(self._key(key, "json")))
         except (FileNotFoundError, json.JSONDecodeError):
             return None
 
+    def sidecars(self, keys: list[str]) -> dict[str, dict[str, Any]]:
+        """The staged sidecars of `keys` that exist: ONE listing of the staging prefix, then reads
+        of only those present (threaded on an object store, where each read is a round trip)."""
+        listed = self.store.list(self.dir)
+        present = [k for k in keys if self._key(k, "json") in listed]
+        if self.store.local_root is not None or len(present) < 2:
+            found = [self.sidecar(k) for k in present]
+        else:
+            from concurrent.futures import ThreadPoolExecutor
+
+            with ThreadPoolExecutor(max_workers=SCAN_THREADS) as pool:
+                found = list(pool.map(self.sidecar, present))
+        return {k: sc for k, sc in zip(present, found) if sc is not None}
+
     def write_ok(self, key: str, table: pa.Table, sidecar: dict[str, Any]) -> None:
-        slug = episode_slug(key)
-        tmp = self.episodes / f".{slug}.arrow.tmp{os.getpid()}"
-        try:
-            with pa.OSFile(str(tmp), "wb") as sink, pa.ipc.new_file(sink, table.schema) as writer:
-                writer.write_table(table)
-            os.replace(tmp, self.episodes / f"{slug}.arrow")
-        except BaseException:  # a full disk or Ctrl-C: leave no half-written file behind
-            tmp.unlink(missing_ok=True)
-            raise
-        atomic_write_json(self.episodes / f"{slug}.json", {**sidecar, "status": "ok"})
+        sink = pa.BufferOutputStream()  # one episode, bounded by the worker's limits; one whole write
+        with pa.ipc.new_file(sink, table.schema) as writer:
+            writer.write_table(table)
+        self.store.write_bytes(self._key(key, "arrow"), sink.getvalue().to_pybytes())
+        self.store.write_bytes(self._key(key, "json"), _json_bytes({**sidecar, "status": "ok"}))  # the commit
 
     def write_reject(self, key: str, sidecar: dict[str, Any]) -> None:
-        slug = episode_slug(key)
-        (self.episodes / f"{slug}.arrow").unlink(missing_ok=True)
-        atomic_write_json(self.episodes / f"{slug}.json", {**sidecar, "status": "rejected"})
+        self.store.delete(self._key(key, "arrow"))
+        self.store.write_bytes(self._key(key, "json"), _json_bytes({**sidecar, "status": "rejected"}))
 
     def table(self, key: str) -> pa.Table:
-        with pa.memory_map(str(self.episodes / f"{episode_slug(key)}.arrow")) as source:
+        with self.store.open_input(self._key(key, "arrow")) as source:
             return pa.ipc.open_file(source).read_all()
 
     def staged(self, keys: list[str]) -> int:
         """How many of `keys` have a staged result (done, or rejected)."""
-        return sum((self.episodes / f"{episode_slug(k)}.json").exists() for k in keys)
+        listed = self.store.list(self.dir)
+        return sum(self._key(k, "json") in listed for k in keys)
 
     def remove(self) -> None:
-        shutil.rmtree(self.dir, ignore_errors=True)
+        self.store.delete_tree(STAGING)
+
+
+SCAN_THREADS = 16  # sidecar reads in flight while resuming from an object store
 
 
 # --------------------------------------------------------------------------- assembly
@@ -225,8 +247,10 @@ class DatasetSpec:
 class _ShardWriter:
     """Writes row groups into data/chunk-NNN/file-NNN.parquet, rolling over at `file_mb`."""
 
-    def __init__(self, root: Path, schema: pa.Schema, file_mb: float) -> None:
-        self.root, self.file_mb = root, file_mb
+    def __init__(self, root: Path, schema: pa.Schema, file_mb: float,
+                 on_close: Callable[[Path], None] | None = None) -> None:
+        self.root, self.file_mb, self.on_close = root, file_mb, on_close
+        self.path: Path | None = None
         hf = {"info": {"features": {f.name: hf_feature(f.type) for f in schema}}}
         self.schema = schema.with_metadata({**(schema.metadata or {}), b"huggingface": json.dumps(hf).encode()})
         self.compression = {f.name: ("none" if f.type == IMAGE_TYPE else "zstd") for f in schema}
@@ -246,6 +270,7 @@ class _ShardWriter:
         chunk, file = self.location
         path = self.root / DATA_PATH.format(chunk_index=chunk, file_index=file)
         path.parent.mkdir(parents=True, exist_ok=True)
+        self.path = path
         self.sink = pa.OSFile(str(path), "wb")
         self.writer = pq.ParquetWriter(
             self.sink, self.schema, compression=self.compression, use_dictionary=True,
@@ -265,10 +290,12 @@ class _ShardWriter:
             self.writer.close()
             self.sink.close()
             self.writer = self.sink = None
+            if self.on_close is not None:
+                self.on_close(self.path)
 
 
 def assemble(
-    out: Path,
+    out: Path | str | Store,
     staging: Staging,
     ordered_keys: list[str],
     spec: DatasetSpec,
@@ -278,10 +305,49 @@ def assemble(
     """Build the final dataset from fully staged episodes, in `ordered_keys` order.
 
     Returns the totals it wrote. Rejected episodes are skipped; their sidecars feed the manifest.
+    A local folder builds in <out>/.building and swaps it in; any other store builds in a local
+    temporary folder and uploads each data file as soon as it is closed (so local disk holds about
+    one data file, never the dataset), then the meta files, then the manifest.
     """
+    store = open_store(out)
+    if not isinstance(store, LocalStore):
+        with tempfile.TemporaryDirectory(prefix="hyt-assemble-") as tmp:
+            return _assemble(Path(tmp), _Upload(store, Path(tmp)), staging, ordered_keys, spec, manifest, episode_fields)
+    out = store.local_root
     build = out / BUILDING
     shutil.rmtree(build, ignore_errors=True)
     build.mkdir(parents=True)
+    return _assemble(build, None, staging, ordered_keys, spec, manifest, episode_fields, out)
+
+
+class _Upload:
+    """Publishes a remote build file by file: the old dataset's manifest goes first (so no reader
+    takes a half-replaced dataset for complete), each finished file is uploaded whole and its
+    local copy dropped, the manifest last."""
+
+    def __init__(self, store: Store, build: Path) -> None:
+        self.store, self.build = store, build
+        self.files: dict[str, dict[str, Any]] = {}
+        store.delete(MANIFEST)
+        for name in ("data", "meta"):
+            store.delete_tree(name)
+
+    def __call__(self, path: Path) -> None:
+        rel = path.relative_to(self.build).as_posix()
+        self.files[rel] = {"sha256": sha256_file(path), "bytes": path.stat().st_size}
+        self.store.put_file(path, rel)
+        path.unlink(missing_ok=True)
+
+    def finish(self, manifest: dict[str, Any]) -> None:
+        for path in dataset_files(self.build):
+            self(path)
+        files = dict(sorted(self.files.items(), key=lambda kv: Path(kv[0])))  # file_digests' order
+        self.store.write_bytes(MANIFEST, _json_bytes({**manifest, "files": files, "complete": True}))
+
+
+def _assemble(build: Path, upload: _Upload | None, staging: Staging, ordered_keys: list[str], spec: DatasetSpec,
+              manifest: dict[str, Any], episode_fields: list[str], out: Path | None = None) -> dict[str, Any]:
+    """The writer's body; `upload` None: build in `out`/.building and swap it in."""
     ok_keys = [k for k in ordered_keys if (staging.sidecar(k) or {}).get("status") == "ok"]
 
     numeric = [f for f in spec.schema if is_numeric(f.type)]
@@ -289,7 +355,7 @@ def assemble(
     running = _value_ranges(staging, ok_keys, numeric)
     images = {name: ImageStats() for name in cameras}
 
-    shards = _ShardWriter(build, spec.schema, spec.file_mb)
+    shards = _ShardWriter(build, spec.schema, spec.file_mb, on_close=upload)
     tasks: dict[str, int] = {}
     episodes: list[dict[str, Any]] = []
     offset = 0
@@ -345,6 +411,10 @@ def assemble(
     atomic_write_json(meta / "stats.json", stats)
     info = _info_json(spec, len(episodes), offset, len(tasks), shards.file_counter + 1)
     atomic_write_json(meta / "info.json", info)
+    totals = {"episodes": len(episodes), "frames": offset, "tasks": len(tasks), "data_files": shards.file_counter + 1}
+    if upload is not None:
+        upload.finish({**manifest, "totals": totals})
+        return totals
 
     # Swap the built folders in; the manifest, written last, marks the dataset complete.
     for name in ("data", "meta"):
@@ -354,7 +424,6 @@ def assemble(
         os.replace(child, out / "data" / child.name)
     os.replace(build / "meta", out / "meta")
     shutil.rmtree(build, ignore_errors=True)
-    totals = {"episodes": len(episodes), "frames": offset, "tasks": len(tasks), "data_files": shards.file_counter + 1}
     atomic_write_json(out / MANIFEST, {**manifest, "totals": totals, "files": file_digests(out), "complete": True})
     return totals
 
@@ -464,8 +533,8 @@ def iter_episode_tables(root: Path, columns: list[str] | None = None) -> Iterato
             yield pf.read_row_group(rg, columns=columns)
 
 
-def read_manifest(root: Path) -> dict[str, Any] | None:
+def read_manifest(root: Path | str | Store) -> dict[str, Any] | None:
     try:
-        return json.loads((root / "meta" / "manifest.json").read_text())
+        return json.loads(open_store(root).read_bytes(MANIFEST))
     except FileNotFoundError:
         return None
