@@ -10,7 +10,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from annotate.commands.common import Images, Quiet, console, default_workers, fail
+from annotate.commands.common import Images, Quiet, console, default_workers, fail, local_out
 from annotate.commands.help import epilog
 from annotate.commands.common import ExecutorKind, ExecutorOpt, MaxRetries, RayAddress, open_executor
 from annotate.executors.base import DEFAULT_MAX_RETRIES
@@ -62,6 +62,7 @@ def generate(
     """Generate ClevrSkills-style demos (oracle traces, suction, success checked in physics) on ManiSkill3."""
     from annotate.sim.generate import Cell, GenerateOptions, GenerateUsageError, hyt_composition, run_generate
 
+    local_out("--out", out)
     if (task is None) == (composition is None):
         fail("give exactly one of --task (with --objects) or --composition hyt")
     if demos < 1:

@@ -7,6 +7,7 @@ from __future__ import annotations
 import errno
 import math
 import os
+import re
 import shlex
 import sys
 from collections.abc import Callable, Iterator
@@ -38,6 +39,25 @@ MaxWorkerMb = Annotated[int, typer.Option(
     help="Memory limit of each worker process (heap, MiB; 0: none). An episode that needs more is rejected "
          "alone, the rest annotated. Applies with --workers 2 or more.")]
 MIN_WORKER_MB = 256
+OUT_URI_HELP = ("A folder, or shared storage as a URI: s3://bucket/prefix, gs://bucket/prefix, file:///path "
+                "(credentials and endpoint as pyarrow finds them: AWS_* variables, ~/.aws, "
+                "?endpoint_override=host:port in the URI).")
+
+
+def out_location(out: str | None, default: Path) -> Path | str:
+    """--out as the pipeline takes it: a URI as typed, a folder resolved (default when left out)."""
+    from annotate.shards.store import is_uri
+
+    if out is not None and is_uri(out):
+        return out
+    return (Path(out) if out is not None else default).resolve()
+
+
+def local_out(flag: str, out: Path) -> None:
+    """A usage error for a URI given where only a local folder works (Path() folds s3:// to s3:/)."""
+    if re.match(r"^[A-Za-z][A-Za-z0-9+.-]*:/", str(out)):
+        fail(f"{flag} {out}: this command writes to a local folder only; write locally, then annotate "
+             "it with --out s3://... (or copy the folder up)")
 
 
 class ExecutorKind(str, Enum):
@@ -154,7 +174,7 @@ def open_executor(executor: ExecutorKind | str, workers: int, ray_address: str |
 
 
 def run_or_fail(spec: SourceSpec, selected: list[EpisodeRef], *, refs: list[EpisodeRef],
-                listing_rejects: list[dict[str, str]], input_path: Path, out_path: Path, demos: int | None,
+                listing_rejects: list[dict[str, str]], input_path: Path, out_path: Path | str, demos: int | None,
                 seed: int, workers: int, file_mb: float, overwrite: bool, quiet: bool,
                 max_worker_mb: int, stages: tuple[Stage, ...] = (), executor: ExecutorKind | str = "local",
                 ray_address: str | None = None, max_retries: int = 1) -> RunSummary:
@@ -191,7 +211,7 @@ def run_or_fail(spec: SourceSpec, selected: list[EpisodeRef], *, refs: list[Epis
     return summary
 
 
-def annotate_command(name: str, *, input_path: Path, out_path: Path, settings: dict[str, Any], demos: int | None,
+def annotate_command(name: str, *, input_path: Path, out_path: Path | str, settings: dict[str, Any], demos: int | None,
                      seed: int, workers: int, file_mb: float, overwrite: bool, quiet: bool, max_worker_mb: int,
                      executor: ExecutorKind | str = "local", ray_address: str | None = None, max_retries: int = 1,
                      on_options: Callable[[Any, Listing], None] | None = None) -> RunSummary:

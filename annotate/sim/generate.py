@@ -14,7 +14,6 @@ command keeps the demos it had finished.
 
 from __future__ import annotations
 
-import fcntl
 import json
 import os
 import shutil
@@ -289,20 +288,24 @@ def run_generate(
     from annotate.sim.vulkan import ensure_vulkan
 
     ensure_vulkan()  # fail here, with the fix in the message, not inside a worker
+    from annotate.shards.lock import LockHeld, RunLock
+    from annotate.shards.store import LocalStore
+
     out.mkdir(parents=True, exist_ok=True)
-    with open(out / LOCK, "w") as lock:
-        try:
-            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            raise GenerateUsageError(f"another generate run is writing to {out}; wait for it or choose another --out") from None
+    try:
+        lock = RunLock(LocalStore(out), LOCK, what="generate run")
+        lock.acquire()
+    except LockHeld as exc:
+        raise GenerateUsageError(str(exc)) from None
+    try:
         if executor is None:
             from annotate.executors import make_executor
 
             executor = make_executor("local", workers, preload=("annotate.sim.generate",))
         with executor:
-            summary = _generate_locked(cells, out, options, executor, command, progress)
-    (out / LOCK).unlink(missing_ok=True)
-    return summary
+            return _generate_locked(cells, out, options, executor, command, progress)
+    finally:
+        lock.release()
 
 
 def _generate_locked(cells: list[Cell], out: Path, options: GenerateOptions, executor: Any, command: str,

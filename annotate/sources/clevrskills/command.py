@@ -11,7 +11,7 @@ from annotate.commands.help import epilog
 from annotate.commands.common import (AxisCm, FileMb, Images, MaxWorkerMb, Overwrite, Quiet, SubsetSeed, annotate_command,
                                       check_run_options, default_workers, fail)
 from annotate.workers import DEFAULT_MAX_WORKER_MB
-from annotate.commands.common import ExecutorKind, ExecutorOpt, MaxRetries, RayAddress, open_executor
+from annotate.commands.common import ExecutorKind, ExecutorOpt, MaxRetries, OUT_URI_HELP, RayAddress, open_executor, out_location
 from annotate.executors.base import DEFAULT_MAX_RETRIES
 
 app = typer.Typer(
@@ -33,7 +33,7 @@ app = typer.Typer(
 def clevrskills(
     ctx: typer.Context,
     input: Annotated[Optional[Path], typer.Option("--input", "-i", help="Folder searched recursively for traj_* episodes. Default: the bundled samples.")] = None,
-    out: Annotated[Optional[Path], typer.Option("--out", "-o", help="Output dataset folder. Default: ./annotations/clevrskills.")] = None,
+    out: Annotated[Optional[str], typer.Option("--out", "-o", metavar="<path|uri>", help="Output dataset. " + OUT_URI_HELP + " Default: ./annotations/clevrskills.")] = None,
     demos: Annotated[Optional[int], typer.Option(help="Annotate a stratified, nested subset of N demos (per task group 25% 2 objects, 50% 3, 25% 4). Default: all.")] = None,
     seed: SubsetSeed = 0,
     workers: Annotated[int, typer.Option(help="Worker processes (the output is identical for any number).")] = default_workers(),
@@ -60,7 +60,7 @@ def clevrskills(
         fail("--image-size must be at least 16")
     summary = annotate_command(
         "clevrskills", input_path=(input or resource_dir("data_samples") / "clevrskills").resolve(),
-        out_path=(out or Path("annotations") / "clevrskills").resolve(),
+        out_path=out_location(out, Path("annotations") / "clevrskills"),
         settings={"images": images.value, "image_size": image_size,
                   "thresholds": MotionThresholds(close_cm=close_cm, axis_cm=axis_cm)},
         demos=demos, seed=seed, workers=workers, file_mb=file_mb, overwrite=overwrite, quiet=quiet,

@@ -13,7 +13,7 @@ from annotate.commands.help import epilog
 from annotate.commands.common import (AxisCm, FileMb, Images, MaxWorkerMb, Overwrite, Quiet, SubsetSeed, annotate_command,
                                       check_run_options, console, default_workers, fail)
 from annotate.workers import DEFAULT_MAX_WORKER_MB
-from annotate.commands.common import ExecutorKind, ExecutorOpt, MaxRetries, RayAddress, open_executor
+from annotate.commands.common import ExecutorKind, ExecutorOpt, MaxRetries, OUT_URI_HELP, RayAddress, local_out, open_executor, out_location
 from annotate.executors.base import DEFAULT_MAX_RETRIES
 from annotate.plan.llm.cli_options import (LLM, LLMBackend, LLMCache, LLMConcurrency, LLMContextTokens, LLMMaxAttempts,
                                       LLMRetries, LLMTimeout, LLMUrl)
@@ -57,7 +57,7 @@ class Variant(str, Enum):
 def libero(
     ctx: typer.Context,
     input: Annotated[Optional[Path], typer.Option("--input", "-i", help="A LIBERO *_demo.hdf5 file or a folder searched recursively. Default: the bundled sample.")] = None,
-    out: Annotated[Optional[Path], typer.Option("--out", "-o", help="Output dataset folder. Default: ./annotations/libero.")] = None,
+    out: Annotated[Optional[str], typer.Option("--out", "-o", metavar="<path|uri>", help="Output dataset. " + OUT_URI_HELP + " Default: ./annotations/libero.")] = None,
     suite: Annotated[Optional[str], typer.Option(help="Suite of the input's tasks (libero_spatial, libero_object, libero_goal, libero_10, libero_90) for files without data attrs. Default: from the folder name, else any standard suite holding the task.")] = None,
     llm: LLM = None,
     llm_url: LLMUrl = None,
@@ -113,7 +113,7 @@ def libero(
                 llm_max_attempts=llm_max_attempts, llm_context_tokens=llm_context_tokens)
         except LLMSetupError as exc:
             fail(str(exc))
-    out_path = (out or Path("annotations") / "libero").resolve()
+    out_path = out_location(out, Path("annotations") / "libero")
     # With --llm the source declares the plan-ahead stage: every pending episode is planned
     # together (--llm-concurrency in flight) before labelling, which then finds the plans cached.
     summary = annotate_command(
@@ -181,6 +181,7 @@ def generate(
     from annotate.executors.base import ExecutorUnavailable
     from annotate.sim.libero.policy import ScriptError
 
+    local_out("--out", out)
     if demos < 1:
         fail("--demos must be at least 1")
     if image_size is not None and image_size < 16:

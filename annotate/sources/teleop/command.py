@@ -13,7 +13,7 @@ from annotate.commands.help import epilog
 from annotate.commands.common import (AxisCm, FileMb, Images, MaxWorkerMb, Overwrite, Quiet, SubsetSeed, annotate_command,
                                       check_number, check_run_options, console, default_workers, fail)
 from annotate.workers import DEFAULT_MAX_WORKER_MB
-from annotate.commands.common import ExecutorKind, ExecutorOpt, MaxRetries, RayAddress, open_executor
+from annotate.commands.common import ExecutorKind, ExecutorOpt, MaxRetries, OUT_URI_HELP, RayAddress, open_executor, out_location
 from annotate.executors.base import DEFAULT_MAX_RETRIES
 
 SAMPLE_DATASETS = ("lerobot_v3", "plain")
@@ -55,7 +55,7 @@ app = typer.Typer(
 def teleop(
     ctx: typer.Context,
     input: Annotated[Optional[Path], typer.Option("--input", "-i", help="A LeRobot dataset or a folder of plain recordings. Default: the bundled samples.")] = None,
-    out: Annotated[Optional[Path], typer.Option("--out", "-o", help="Output dataset folder. Default: ./annotations/teleop (the samples: one folder each inside it).")] = None,
+    out: Annotated[Optional[str], typer.Option("--out", "-o", metavar="<path|uri>", help="Output dataset. " + OUT_URI_HELP + " Default: ./annotations/teleop (the samples: one folder each inside it).")] = None,
     keyframe_cm: Annotated[float, typer.Option(help="Keyframes (i) and (iii): the first step within this distance of the grasp / release position.")] = 3.0,
     fps_in: Annotated[Optional[float], typer.Option(help="The recording rate. Default: detected from the timestamps (and checked against this when given).")] = None,
     fps_out: Annotated[float, typer.Option(help="Resample to this rate (the paper: 60 Hz -> 10 Hz).")] = 10.0,
@@ -127,13 +127,18 @@ def teleop(
                           max_worker_mb=max_worker_mb, executor=executor, ray_address=ray_address, max_retries=max_retries)
     if input is None:
         samples = resource_dir("data_samples") / "teleop"
-        base = (out or Path("annotations") / "teleop").resolve()
-        codes = [_annotate_one((samples / name).resolve(), base / name, specs, settings, **common) for name in SAMPLE_DATASETS]
+        base = out_location(out, Path("annotations") / "teleop")
+        codes = [_annotate_one((samples / name).resolve(), _child(base, name), specs, settings, **common)
+                 for name in SAMPLE_DATASETS]
         raise typer.Exit(max(codes))
-    raise typer.Exit(_annotate_one(input.resolve(), (out or Path("annotations") / "teleop").resolve(), specs, settings, **common))
+    raise typer.Exit(_annotate_one(input.resolve(), out_location(out, Path("annotations") / "teleop"), specs, settings, **common))
 
 
-def _annotate_one(input_path: Path, out_path: Path, specs: dict[str, str | None], settings: dict, *, demos: int | None,
+def _child(base: Path | str, name: str) -> Path | str:
+    return base / name if isinstance(base, Path) else f"{base.rstrip('/')}/{name}"
+
+
+def _annotate_one(input_path: Path, out_path: Path | str, specs: dict[str, str | None], settings: dict, *, demos: int | None,
                   seed: int, workers: int, file_mb: float, overwrite: bool, quiet: bool, max_worker_mb: int,
                   executor: ExecutorKind, ray_address: str | None, max_retries: int) -> int:
     """Annotate one input into one dataset; returns the exit status."""

@@ -24,13 +24,18 @@ class TeleopCounts:
     fps_in: tuple[float, ...]  # distinct detected recording rates
 
 
-def filtered_counts(out: Path) -> TeleopCounts:
-    paths = sorted((out / "meta" / "episodes").glob("chunk-*/file-*.parquet"))
+def filtered_counts(out: Path | str) -> TeleopCounts:
+    from annotate.shards.store import open_store
+
+    store = open_store(out)
+    keys = sorted(k for k in store.list("meta/episodes") if k.endswith(".parquet"))
     cols = ["hyt/resampled_steps", "hyt/no_motion_filtered", "hyt/grasp_attempts", "hyt/fps_in"]
     rows: list[dict] = []
-    for p in paths:
-        if all(c in pq.read_schema(p).names for c in cols):
-            rows.extend(pq.read_table(p, columns=cols).to_pylist())
+    for key in keys:
+        with store.open_input(key) as f:
+            pf = pq.ParquetFile(f)
+            if all(c in pf.schema_arrow.names for c in cols):
+                rows.extend(pf.read(columns=cols).to_pylist())
     return TeleopCounts(
         episodes=len(rows),
         resampled_steps=sum(r["hyt/resampled_steps"] for r in rows),
