@@ -20,8 +20,10 @@ REPORT_EPILOG = epilog(
 
 
 def report(
-    dataset: Annotated[Path, typer.Argument(metavar="DATASET", help="A dataset folder written by annotate (e.g. runs/cs3000).", show_default=False)],
-    out: Annotated[Optional[Path], typer.Option("--out", "-o", help="The HTML file to write. Default: DATASET.report.html beside the dataset.")] = None,
+    dataset: Annotated[str, typer.Argument(metavar="DATASET", help="A dataset folder written by annotate (e.g. runs/cs3000), or its URI "
+                                                                   "(s3://bucket/prefix: downloaded to a temporary folder first).", show_default=False)],
+    out: Annotated[Optional[Path], typer.Option("--out", "-o", help="The HTML file to write. Default: DATASET.report.html beside the dataset "
+                                                                    "(for a URI: NAME.report.html in the current folder).")] = None,
     truth: Annotated[Optional[Path], typer.Option(help="Ground truth: a LIBERO phases.json (or a folder of them), a teleop "
                                                        "ground_truth.json, a ClevrSkills demo folder. Default: what the "
                                                        "generators wrote beside the input named in meta/manifest.json.")] = None,
@@ -45,14 +47,24 @@ def report(
         fail(f"--out {out}: give a file name ending in .html")
     if truth is not None and not truth.exists():
         fail(f"--truth {truth} does not exist; give a phases.json, a ground_truth.json or a demo folder")
-    target = out or default_out(dataset)
+    from annotate.shards.store import is_uri, local_copy
+
+    if is_uri(dataset) and out is None:
+        out = Path(f"{dataset.rstrip('/').rsplit('/', 1)[-1].split('?', 1)[0] or 'dataset'}.report.html").resolve()
+    target = out or default_out(Path(dataset))
     if target.exists() and not target.is_file():
         fail(f"--out {target} exists and is not a file; choose another --out")
     try:
-        result = write_report(dataset, out, truth, episodes or None, tokenizer)
+        with local_copy(dataset) as folder:
+            result = write_report(folder, out, truth, episodes or None, tokenizer)
     except (ViewError, TokenizerError, TruthError) as exc:
         fail(str(exc))
         raise  # unreachable
+    except (OSError, ValueError) as exc:
+        if not is_uri(dataset):
+            raise
+        fail(f"cannot read {dataset}: {exc}; check the URI, the credentials (AWS_* variables) and the endpoint")
+        raise
     flagged = len({f.episode for f in result.flags})
     console.print(f"[green]wrote[/] {result.path} ({result.bytes / 1e6:.1f} MB, {result.episodes} episodes, "
                   f"{result.drawn} drawn, {flagged} flagged, {result.scored} scored against truth, {result.seconds:.1f} s)")

@@ -19,6 +19,9 @@ import functools
 import os
 import re
 import shutil
+import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 import pyarrow as pa
 import pyarrow.fs as pafs
@@ -252,3 +255,25 @@ def _fsspec(uri: str, first: Exception) -> tuple[pafs.FileSystem, str]:
         raise ValueError(f"cannot open {uri}: {exc}") from None
     return PyFileSystem(FSSpecHandler(fs)), root
 
+
+
+@contextmanager
+def local_copy(location: str | os.PathLike[str]) -> Iterator[Path]:
+    """A dataset as a local folder for the readers that need one (validate, report): a local path
+    as it is; a URI downloaded (data/ and meta/ only) to a temporary folder removed afterwards.
+    The download needs local disk for the whole dataset, so for a big one copy it once yourself."""
+    if not is_uri(location):
+        yield Path(location)
+        return
+    store = open_store(str(location))
+    with tempfile.TemporaryDirectory(prefix="hyt-dataset-") as tmp:
+        root = Path(tmp) / (str(location).rstrip("/").rsplit("/", 1)[-1].split("?", 1)[0] or "dataset")
+        for prefix in ("data", "meta"):
+            for key in sorted(store.list(prefix)):
+                target = root / key
+                target.parent.mkdir(parents=True, exist_ok=True)
+                with store.open_input(key) as src, open(target, "wb") as dst:
+                    for block in iter(lambda: src.read(_COPY_BLOCK), b""):
+                        dst.write(block)
+        root.mkdir(parents=True, exist_ok=True)
+        yield root
