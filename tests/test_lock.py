@@ -165,3 +165,21 @@ def test_on_s3_two_runs_racing_for_no_lease_one_wins(s3):
     assert json.loads(store.read_bytes(".lock"))["run_id"] == winner.run_id
     winner.release()
     assert not store.exists(".lock")
+
+
+@pytest.mark.sim
+def test_generate_takes_the_same_lease(tmp_path):
+    """`clevrskills generate` locks `.generate.lock` with the same lease: a live foreign one stops it
+    before any simulator starts; a stale one is taken over and removed at the end."""
+    from annotate.sim.generate import LOCK, Cell, GenerateOptions, GenerateUsageError, run_generate
+
+    out = tmp_path / "demos"
+    out.mkdir()
+    (out / LOCK).write_bytes(_lease("render-node-3", 77, age_s=1))
+    with pytest.raises(GenerateUsageError, match="host render-node-3, pid 77"):
+        run_generate([Cell("place-on-top", 2, 1)], out, GenerateOptions(seed=20, images=False, max_steps=3))
+    assert sorted(p.name for p in out.iterdir()) == [LOCK]
+
+    (out / LOCK).write_bytes(_lease("render-node-3", 77, age_s=lockmod.STALE_S + 5))
+    summary = run_generate([Cell("place-on-top", 2, 1)], out, GenerateOptions(seed=20, images=False, max_steps=3))
+    assert summary.written == 0 and not (out / LOCK).exists()  # 3 steps solve nothing; the run itself completed
