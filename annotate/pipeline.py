@@ -247,11 +247,11 @@ def run(
         store = open_store(out)
     except ValueError as exc:
         raise UsageError(f"--out {out}: {exc}") from None
-    _check_empty_or_ours(store)
     keys = [r.key for r in selected]
     if executor is None:
         executor = make_executor("local", workers, max_worker_mb=max_worker_mb, preload=[spec.annotate.__module__])
     try:
+        _check_empty_or_ours(store)  # on an object store the first request: a bad bucket or endpoint fails here
         t0 = time.perf_counter()
         with executor:  # opened first: an executor that cannot start is a usage error, nothing written
             startup_s = time.perf_counter() - t0

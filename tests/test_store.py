@@ -165,3 +165,11 @@ def test_resume_scan_lists_once_and_reads_only_what_is_staged(s3):
 def test_a_bad_uri_is_a_usage_error(clevr_input, runner):
     res = invoke(runner, "clevrskills", "--input", clevr_input, "--out", "nosuchscheme://x/y", "--quiet")
     assert res.exit_code == 2 and "nosuchscheme://x/y" in res.output
+
+
+def test_a_missing_bucket_is_a_usage_error_that_says_what_to_check(s3, clevr_input):
+    res = _cli("clevrskills", "--input", clevr_input, "--out", "s3://no-such-bucket/cs", "--images", "none",
+               "--workers", "1", "--quiet", env=s3)
+    text = " ".join(res.stderr.split())
+    assert res.returncode == 2, res.stderr
+    assert "s3://no-such-bucket/cs" in text and "bucket exists" in text and "AWS_ENDPOINT_URL" in text

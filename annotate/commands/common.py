@@ -256,7 +256,13 @@ _DISK_FULL = (errno.ENOSPC, errno.EDQUOT)
 def output_failed(exc: "OutputError") -> None:
     """Exit for an --out that cannot be written: 1 when a disk filled after episodes were staged
     (they are kept, the rerun finishes), else 2 (nothing usable was written)."""
+    from annotate.shards.store import is_uri
+
     kept = f"{exc.staged} of {exc.total} episodes are staged in {exc.out} and kept"
+    if is_uri(exc.out):
+        fail(f"--out {exc.out}: {exc} - check that the bucket exists and is writable, the credentials (AWS_* "
+             "variables, ~/.aws) and the endpoint (AWS_ENDPOINT_URL or ?endpoint_override= in the URI)"
+             + (f"; {kept}, run the same command again to finish" if exc.staged else ""), 1 if exc.staged else 2)
     if exc.errno in _DISK_FULL:
         fail(f"{exc}: the disk is full. {kept}; free some space and run the same command again to finish",
              1 if exc.staged else 2)
