@@ -173,3 +173,13 @@ def test_a_missing_bucket_is_a_usage_error_that_says_what_to_check(s3, clevr_inp
     text = " ".join(res.stderr.split())
     assert res.returncode == 2, res.stderr
     assert "s3://no-such-bucket/cs" in text and "bucket exists" in text and "AWS_ENDPOINT_URL" in text
+
+
+@pytest.mark.ray
+def test_ray_workers_stage_on_s3_with_the_same_bytes(s3, clevr_input, local_ref):
+    """Embedded Ray: the workers (other processes, started by Ray) open the bucket themselves."""
+    env = {**s3, "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0", "RAY_USAGE_STATS_ENABLED": "0"}
+    res = _cli("clevrskills", "--input", clevr_input, "--out", f"s3://{BUCKET}/ray", "--workers", "2",
+               "--executor", "ray", *ARGS, env=env)
+    assert res.returncode == 0, res.stderr
+    _same_as_local(_store(s3, "ray"), local_ref)
