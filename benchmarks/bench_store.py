@@ -25,14 +25,13 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 
-import pyarrow.fs as pafs  # noqa: E402
+import pyarrow.fs as pafs
+from bench_clevrskills import table
+from helpers_s3 import BUCKET, moto_s3
 
-from bench_clevrskills import table  # noqa: E402
-from helpers_s3 import BUCKET, moto_s3  # noqa: E402
-
-from annotate.shards.dataset import Staging  # noqa: E402
-from annotate.shards.store import ArrowStore, LocalStore, Store  # noqa: E402
-from annotate.synth import clevrskills_kinematic as kinematic  # noqa: E402
+from annotate.shards.dataset import Staging
+from annotate.shards.store import ArrowStore, LocalStore, Store
+from annotate.synth import clevrskills_kinematic as kinematic
 
 # 20 episodes over the three task groups (as --demos 20 would draw them: about 1:2:1 objects)
 COMPOSITION = {"place-next-to": {2: 2, 3: 3, 4: 2}, "place-on-top": {2: 2, 3: 3, 4: 2}, "stack-tower": {3: 4, 4: 2}}

@@ -15,12 +15,12 @@ import time
 from pathlib import Path
 
 import pytest
+from conftest import invoke
+from helpers_s3 import BUCKET, moto_s3
 
 from annotate.shards import lock as lockmod
 from annotate.shards.lock import LockHeld, RunLock
 from annotate.shards.store import LocalStore
-from conftest import invoke
-from helpers_s3 import BUCKET, moto_s3
 
 REPO = Path(__file__).resolve().parents[1]
 ARGS = ("--images", "none", "--workers", "1", "--quiet")
@@ -171,7 +171,13 @@ def test_on_s3_two_runs_racing_for_no_lease_one_wins(s3):
 def test_generate_takes_the_same_lease(tmp_path):
     """`clevrskills generate` locks `.generate.lock` with the same lease: a live foreign one stops it
     before any simulator starts; a stale one is taken over and removed at the end."""
-    from annotate.sim.generate import LOCK, Cell, GenerateOptions, GenerateUsageError, run_generate
+    from annotate.sim.generate import (
+        LOCK,
+        Cell,
+        GenerateOptions,
+        GenerateUsageError,
+        run_generate,
+    )
 
     out = tmp_path / "demos"
     out.mkdir()

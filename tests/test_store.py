@@ -17,12 +17,12 @@ from pathlib import Path
 
 import pyarrow.fs as pafs
 import pytest
+from conftest import invoke
+from helpers_s3 import BUCKET, moto_s3
 
 from annotate.shards.dataset import Staging
 from annotate.shards.store import ArrowStore, LocalStore, open_store
 from annotate.synth import clevrskills_kinematic as kinematic
-from conftest import invoke
-from helpers_s3 import BUCKET, moto_s3
 
 REPO = Path(__file__).resolve().parents[1]
 ARGS = ("--image-size", "32", "--file-mb", "0.01", "--quiet")
@@ -115,7 +115,7 @@ def test_s3_run_killed_mid_way_resumes_to_the_same_bytes(s3, tmp_path, runner):
            "--workers", "2", *ARGS]
     proc = subprocess.Popen(cmd, cwd=REPO, env={**os.environ, **s3, "PYTHONPATH": str(REPO)},
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
-    staged = lambda: [k for k in store.list(".staging/episodes") if k.endswith(".json")]  # noqa: E731
+    staged = lambda: [k for k in store.list(".staging/episodes") if k.endswith(".json")]
     deadline = time.time() + 180
     while time.time() < deadline and len(staged()) < 6 and proc.poll() is None:
         time.sleep(0.05)

@@ -32,7 +32,7 @@ import socket
 import threading
 import time
 import uuid
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from typing import Any
 
 from annotate.shards.store import Store
@@ -138,7 +138,7 @@ class RunLock:
 
     def _held_message(self, lease: dict[str, Any]) -> str:
         since = lease.get("since")
-        started = (datetime.fromtimestamp(since, timezone.utc).isoformat(timespec="seconds")
+        started = (datetime.fromtimestamp(since, UTC).isoformat(timespec="seconds")
                    if isinstance(since, (int, float)) else "?")
         return (f"another {self.what} is writing to {self.store.location} (host {lease.get('host', '?')}, "
                 f"pid {lease.get('pid', '?')}, since {started}); wait for it to finish or choose another --out. "

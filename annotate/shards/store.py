@@ -23,6 +23,7 @@ import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
+
 import pyarrow as pa
 import pyarrow.fs as pafs
 
@@ -273,7 +274,6 @@ def local_copy(location: str | os.PathLike[str]) -> Iterator[Path]:
                 target = root / key
                 target.parent.mkdir(parents=True, exist_ok=True)
                 with store.open_input(key) as src, open(target, "wb") as dst:
-                    for block in iter(lambda: src.read(_COPY_BLOCK), b""):
-                        dst.write(block)
+                    dst.writelines(iter(lambda: src.read(_COPY_BLOCK), b""))
         root.mkdir(parents=True, exist_ok=True)
         yield root
