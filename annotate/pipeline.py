@@ -29,7 +29,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 from annotate import __version__
 from annotate.shards.dataset import BUILDING, MANIFEST, STAGING, DatasetSpec, Staging, assemble, episode_table, read_manifest
-from annotate.shards.lock import LockHeld, RunLock
+from annotate.shards.lock import LOCK, LockHeld, RunLock
 from annotate.shards.store import LocalStore, Store, open_store
 from annotate.episode import EpisodeError, EpisodeRef
 from annotate.shards.schema import frame_schema
@@ -275,10 +275,10 @@ def _check_empty_or_ours(store: Store) -> None:
     if _is_ours(store):
         return
     if root is not None:
-        foreign = any(p.name != ".lock" for p in root.iterdir())
+        foreign = any(not p.name.startswith(LOCK) for p in root.iterdir())  # a lease, or its temporary file
     else:
         try:
-            foreign = any(k != ".lock" for k in store.list(""))
+            foreign = any(not k.startswith(LOCK) for k in store.list(""))
         except OSError as exc:
             raise UsageError(f"--out {store.location}: cannot list it ({exc}); check the bucket, the "
                              "credentials (AWS_* variables) and the endpoint") from None

@@ -183,3 +183,9 @@ def test_ray_workers_stage_on_s3_with_the_same_bytes(s3, clevr_input, local_ref)
                "--executor", "ray", *ARGS, env=env)
     assert res.returncode == 0, res.stderr
     _same_as_local(_store(s3, "ray"), local_ref)
+
+
+def test_generate_refuses_a_uri_out_saying_what_to_do(runner):
+    res = invoke(runner, "clevrskills", "generate", "--task", "place-on-top", "--demos", "1", "--out", f"s3://{BUCKET}/demos")
+    text = " ".join(res.output.split())
+    assert res.exit_code == 2 and "local folder only" in text and "--out s3://" in text

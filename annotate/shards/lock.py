@@ -37,6 +37,7 @@ from typing import Any
 
 from annotate.shards.store import Store
 
+LOCK = ".lock"  # the annotate run's lease, at the dataset root
 HEARTBEAT_S = 10.0
 STALE_S = 60.0
 SETTLE_S = 1.0
@@ -49,7 +50,7 @@ class LockHeld(Exception):
 class RunLock:
     """A context manager: acquire the lease (or raise LockHeld), heartbeat it, release it on exit."""
 
-    def __init__(self, store: Store, name: str = ".lock", what: str = "annotate run") -> None:
+    def __init__(self, store: Store, name: str = LOCK, what: str = "annotate run") -> None:
         self.store, self.name, self.what = store, name, what
         self.run_id = uuid.uuid4().hex
         self.host = socket.gethostname()
