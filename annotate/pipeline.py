@@ -206,7 +206,7 @@ def _check_out(out: Path | str | Store, fingerprint: str, overwrite: bool) -> st
 
 
 @contextmanager
-def _exclusive(store: Store) -> Iterator[None]:
+def _exclusive(store: Store) -> Iterator[RunLock]:
     """One run per output at a time, on this host or any other (a lease: shards/lock.py)."""
     try:
         lock = RunLock(store, what="annotate run")
@@ -214,7 +214,7 @@ def _exclusive(store: Store) -> Iterator[None]:
     except LockHeld as exc:
         raise UsageError(str(exc)) from None
     try:
-        yield
+        yield lock
     finally:
         lock.release()
 
@@ -304,7 +304,7 @@ def _run_locked(spec: SourceSpec, selected: list[EpisodeRef], out: Store, keys: 
                 max_worker_mb: int | None, overwrite: bool, progress: bool, stages: Sequence[Stage],
                 executor: Executor, startup_s: float) -> RunSummary:
     fingerprint = run_fingerprint(spec, keys, selection)
-    with _exclusive(out):
+    with _exclusive(out) as lock:
         state = _check_out(out, fingerprint, overwrite)
         if state == "complete":
             m = read_manifest(out)
@@ -371,6 +371,10 @@ def _run_locked(spec: SourceSpec, selected: list[EpisodeRef], out: Store, keys: 
         }
         dataset_spec = DatasetSpec(spec.name, spec.fps, spec.robot_type, schema, spec.feature_names,
                                    spec.image_size if spec.with_images else None, file_mb, spec.image_shapes)
+        try:
+            lock.check()
+        except LockHeld as exc:
+            raise UsageError(str(exc)) from None
         assemble(out, staging, keys, dataset_spec, manifest, spec.episode_fields)
         staging.remove()
     return RunSummary(_where(out), listed, len(selected), len(ok), len(rejects), frames, resumed,

@@ -189,3 +189,21 @@ def test_generate_takes_the_same_lease(tmp_path):
     (out / LOCK).write_bytes(_lease("render-node-3", 77, age_s=lockmod.STALE_S + 5))
     summary = run_generate([Cell("place-on-top", 2, 1)], out, GenerateOptions(seed=20, images=False, max_steps=3))
     assert summary.written == 0 and not (out / LOCK).exists()  # 3 steps solve nothing; the run itself completed
+
+
+def test_a_run_whose_lease_was_taken_over_knows_it(tmp_path, monkeypatch):
+    """A heartbeat that finds another run's lease in its place marks the lock lost; `check`
+    (called before the dataset is written) then refuses, naming the new holder."""
+    monkeypatch.setattr(lockmod, "HEARTBEAT_S", 0.05)
+    store = LocalStore(tmp_path)
+    lock = RunLock(store)
+    lock.acquire()
+    try:
+        lock.check()
+        store.write_bytes(".lock", _lease("gpu-node-17", 4242, age_s=0))
+        time.sleep(0.3)
+        with pytest.raises(LockHeld, match="taken over by host gpu-node-17, pid 4242"):
+            lock.check()
+    finally:
+        lock.release()
+    assert json.loads(store.read_bytes(".lock"))["host"] == "gpu-node-17"  # not ours to delete

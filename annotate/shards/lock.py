@@ -56,6 +56,7 @@ class RunLock:
         self.host = socket.gethostname()
         self.since = time.time()
         self._stop = threading.Event()
+        self._lost: dict[str, Any] | None = None  # the lease found in our place by the heartbeat
         self._beat: threading.Thread | None = None
 
     # ------------------------------------------------------------------ the lease
@@ -149,11 +150,21 @@ class RunLock:
     def _heartbeat(self) -> None:
         while not self._stop.wait(HEARTBEAT_S):
             try:
-                if (self._read() or {}).get("run_id") != self.run_id:
-                    return  # taken over (we looked dead): the other run owns it now
+                lease = self._read() or {}
+                if lease.get("run_id") != self.run_id:
+                    self._lost = lease  # taken over (we looked dead): the other run owns it now
+                    return
                 self.store.write_bytes(self.name, self._lease())
             except OSError:
                 continue  # a network blip: the next beat tries again, STALE_S leaves room
+
+    def check(self) -> None:
+        """Raise LockHeld if another run took our lease over (this host's clock or network stalled
+        past STALE_S): called before the dataset is written, so two runs never both publish."""
+        if self._lost is not None:
+            raise LockHeld(f"this run's lock {self.store.uri(self.name)} was taken over by host "
+                           f"{self._lost.get('host', '?')}, pid {self._lost.get('pid', '?')} (no heartbeat for "
+                           f"{STALE_S:.0f} s); this run stops without writing the dataset - let that run finish")
 
     def release(self) -> None:
         self._stop.set()
