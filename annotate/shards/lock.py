@@ -6,7 +6,9 @@ when the run started, and a heartbeat the driver refreshes every `HEARTBEAT_S` s
 thread. A lease is stale, and taken over by the next run, when its holder is on this host and
 its pid is dead (a SIGKILLed run resumes at once), or when its heartbeat is older than
 `STALE_S` (a host that died or lost the network). A run that finds a live lease stops with a
-usage error naming the holder and what to do.
+usage error naming the holder and what to do. A run whose own heartbeat finds another run's lease
+in its place (it stalled past STALE_S and was taken over) stops before it writes the dataset
+(`check`), so two runs never both publish.
 
 How the lease is created:
 - a folder on this machine or a network mount: the lease is written to a temporary file and
