@@ -189,3 +189,20 @@ def test_generate_refuses_a_uri_out_saying_what_to_do(runner):
     res = invoke(runner, "clevrskills", "generate", "--task", "place-on-top", "--demos", "1", "--out", f"s3://{BUCKET}/demos")
     text = " ".join(res.output.split())
     assert res.exit_code == 2 and "local folder only" in text and "--out s3://" in text
+
+
+def test_s3_changed_options_are_refused_and_overwrite_leaves_no_old_file(s3, clevr_input):
+    uri = f"s3://{BUCKET}/over"
+    store = _store(s3, "over")
+    assert _cli("clevrskills", "--input", clevr_input, "--out", uri, "--workers", "1", *ARGS, env=s3).returncode == 0
+    before = list(store.list("data"))
+    refused = _cli("clevrskills", "--input", clevr_input, "--out", uri, "--workers", "1", "--images", "none",
+                   "--quiet", env=s3)
+    assert refused.returncode == 2 and "--overwrite" in refused.stderr
+    res = _cli("clevrskills", "--input", clevr_input, "--out", uri, "--workers", "1", "--images", "none", "--quiet",
+               "--overwrite", env=s3)
+    assert res.returncode == 0, res.stderr
+    manifest = json.loads(store.read_bytes("meta/manifest.json"))
+    assert manifest["options"]["images"] == "none"
+    assert sorted(store.list("")) == sorted([*manifest["files"], "meta/manifest.json"])  # nothing of the old one
+    assert len(before) > manifest["totals"]["data_files"]
