@@ -31,9 +31,11 @@ from typing import Any
 
 import numpy as np
 
+from annotate import interrupt
 from annotate.shards.dataset import atomic_write_json
 from annotate.sim.libero.labels import mask_boxes
-from annotate.sim.libero.policy import PoseController, Rollout, run_script, script_for
+from annotate.progress import report
+from annotate.sim.libero.policy import PoseController, Rollout, run_script, script_for, step_budget
 from annotate.rotations import quaternion_xyzw, rotation_vector
 from annotate.sim.libero.render import Renderer
 from annotate.sim.libero.scene import AGENTVIEW, WRIST, LiberoScene, scene_for
@@ -81,6 +83,7 @@ class GenerateReport:
     failed_inits: list[int] = field(default_factory=list)
     seconds: float = 0.0
     steps: int = 0
+    failures: list[dict[str, Any]] = field(default_factory=list)  # {"init_index", "reason"} per failed attempt
 
 
 def benchmark_task(suite: str, index: int) -> tuple[str, Path, np.ndarray]:
@@ -117,6 +120,7 @@ def _robosuite_pixel(scene: LiberoScene, point: np.ndarray, size: int) -> list[i
 def rollout_demo(scene: LiberoScene, init_state: np.ndarray, size: int, variant: str) -> tuple[GeneratedDemo | None, Rollout]:
     """Run the script from one initial state; the recorded demo if the task succeeded."""
     task = parse_task(scene.bddl_path.read_text())
+    scene.restart_dynamics()  # the attempt depends on its initial state only, not on earlier rollouts
     scene.env.set_init_state(init_state)
     settle = np.zeros(7)
     settle[6] = -1.0
@@ -149,6 +153,7 @@ def rollout_demo(scene: LiberoScene, init_state: np.ndarray, size: int, variant:
         rec["pixel"].append(_robosuite_pixel(scene, ee, size))
 
     def before_step(action: np.ndarray) -> None:
+        report(len(rec["actions"]), budget)
         dropped = variant == hdf5.OPENVLA and _is_noop(action, rec["actions"][-1] if rec["actions"] else None)
         rec["actions"].append(action.copy())
         rec["states"].append(scene.flat_state())
@@ -159,8 +164,10 @@ def rollout_demo(scene: LiberoScene, init_state: np.ndarray, size: int, variant:
         observe(False)
 
     script = script_for(scene, task)
+    budget = step_budget(script)
     rollout = run_script(scene, script, before_step, PoseController(scene),
                          after_step if variant == hdf5.ORIGINAL else None)
+    report(budget, budget)  # of the step budget: a script that reaches its waypoints early jumps to the end
     for _ in range(5):  # let a released object come to rest before judging success
         scene.env.step(settle)
     if not scene.check_success():
@@ -212,7 +219,7 @@ def rollout_demo(scene: LiberoScene, init_state: np.ndarray, size: int, variant:
     return GeneratedDemo(record_, phases, subtasks, truth, -1, rollout.steps), rollout
 
 
-def data_attrs(scene: LiberoScene, suite: str, name: str, bddl_path: Path, size: int) -> dict[str, Any]:
+def data_attrs(suite: str, name: str, bddl_path: Path, size: int) -> dict[str, Any]:
     """The original release's data.attrs for a task."""
     task = parse_task(bddl_path.read_text())
     problem = task.problem or "LIBERO_Tabletop_Manipulation"
@@ -225,50 +232,187 @@ def data_attrs(scene: LiberoScene, suite: str, name: str, bddl_path: Path, size:
             "bddl_file_name": bddl_name, "bddl_file_content": bddl_path.read_text(), "macros_image_convention": "opengl"}
 
 
-def generate(options: GenerateOptions, progress: Callable[[int, int, bool], None] | None = None) -> GenerateReport:
-    """Generate `options.demos` successful demos of one task into `options.out`."""
+# --------------------------------------------------------------------------- one attempt per executor task
+
+
+@dataclass(frozen=True)
+class Attempt:
+    """Attempt `n` of a run: the task's initial state (first_init + n) mod the states it has.
+    `key` names it for the executors' worker-death test hook, as an episode key does."""
+
+    n: int
+    init_index: int
+
+    @property
+    def key(self) -> str:
+        return f"init_{self.init_index}"
+
+
+@dataclass(frozen=True)
+class AttemptContext:
+    """What every attempt of a run shares, shipped once per worker."""
+
+    size: int
+    variant: str
+    bddl_text: str
+    bddl_path: str
+    inits: np.ndarray
+    staging: str  # absolute: a Ray worker's cwd is not the driver's
+
+
+def attempt_context(options: GenerateOptions, bddl_path: Path, inits: np.ndarray, staging: Path) -> AttemptContext:
+    return AttemptContext(options.size, options.variant, bddl_path.read_text(), str(bddl_path), np.asarray(inits),
+                          str(Path(staging).resolve()))
+
+
+def run_attempt(attempt: Attempt, ctx: AttemptContext) -> dict[str, Any]:
+    """The executors' unit of work: one rollout from one initial state, on this process's scene of the
+    task (built on first use, then reused by every attempt the process runs). A success is staged
+    for the driver; the record returned is small."""
+    from annotate.sim.libero.policy import ScriptError
+    from annotate.sim.libero.staging import attempt_folder, stage_demo
+
+    record: dict[str, Any] = {"n": attempt.n, "init_index": attempt.init_index, "steps": 0}
+    start = time.perf_counter()
+    try:
+        scene = scene_for(ctx.bddl_text, Path(ctx.bddl_path))
+        demo, rollout = rollout_demo(scene, ctx.inits[attempt.init_index], ctx.size, ctx.variant)
+    except ScriptError as exc:  # the task's goal, not this state: every attempt would fail alike
+        return record | {"status": "unscriptable", "reason": str(exc), "seconds": time.perf_counter() - start}
+    except Exception as exc:  # a simulator error costs this attempt only; it is recorded with its reason
+        return record | {"status": "failed", "reason": f"simulator error {type(exc).__name__}: {exc}",
+                         "seconds": time.perf_counter() - start}
+    record["steps"] = rollout.steps
+    if demo is None:
+        return record | {"status": "failed", "reason": "the task's goal did not hold after the script ran",
+                         "seconds": time.perf_counter() - start}
+    demo.init_index = attempt.init_index
+    stage_demo(attempt_folder(Path(ctx.staging), attempt.n), demo)
+    return record | {"status": "ok", "seconds": time.perf_counter() - start}
+
+
+def kept_attempts(results: dict[int, dict[str, Any]], demos: int, allowed: int) -> tuple[list[int], bool]:
+    """(the attempts kept, whether the run is decided): the first `demos` successes among attempts
+    0, 1, ... that have a result, in attempt order, exactly as a serial loop keeps them; decided once
+    they are found or every allowed attempt has a result."""
+    kept: list[int] = []
+    n = 0
+    while n in results and len(kept) < demos:
+        if results[n]["status"] == "ok":
+            kept.append(n)
+        n += 1
+    return kept, len(kept) >= demos or n >= allowed
+
+
+def generate(options: GenerateOptions, progress: Callable[[int, int, bool], None] | None = None,
+             executor: Any = None) -> GenerateReport:
+    """Generate `options.demos` successful demos of one task into `options.out`.
+
+    Each attempt is one executor task (`executor`, not opened yet; default: this process).
+    Attempts are fed in order while the successes settled plus those in flight fall short of
+    `demos`, so no attempt past the last one kept is ever started and the kept set, the failures
+    and every byte written are those of the serial loop, for any worker count and executor.
+    `progress(attempts, kept, ok)` is called as each attempt settles, in attempt order."""
     if options.variant not in (hdf5.ORIGINAL, hdf5.OPENVLA):
         raise ValueError(f"--variant must be {hdf5.ORIGINAL} or {hdf5.OPENVLA}")
+    import fcntl
+    import shutil
+
+    from annotate.executors import WorkerDied
+    from annotate.sim.libero.policy import ScriptError
+    from annotate.sim.libero.staging import attempt_folder, load_staged
+
     start = time.perf_counter()
     name, bddl_path, inits = benchmark_task(options.suite, options.task)
-    scene = scene_for(bddl_path.read_text(), bddl_path)
-    attempts_allowed = options.max_attempts or 3 * options.demos
-    demos: list[GeneratedDemo] = []
-    failed: list[int] = []
-    attempts = 0
-    steps = 0
-    i = options.first_init
-    while len(demos) < options.demos and attempts < attempts_allowed:
-        init_index = i % len(inits)
-        demo, rollout = rollout_demo(scene, inits[init_index], options.size, options.variant)
-        attempts += 1
-        steps += rollout.steps
-        if demo is None:
-            failed.append(init_index)
-        else:
-            demo.init_index = init_index
-            demos.append(demo)
-        if progress is not None:
-            progress(attempts, len(demos), demo is not None)
-        i += 1
-    out = Path(options.out)
+    out = Path(options.out).resolve()
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out} is a file, not a folder")
+    out.mkdir(parents=True, exist_ok=True)
     file = out / f"{name}_demo.hdf5"
     phases_file = out / f"{name}_demo.phases.json"
-    if demos:
-        attrs = data_attrs(scene, options.suite, name, bddl_path, options.size) if options.variant == hdf5.ORIGINAL else None
-        hdf5.write_file(file, [d.record for d in demos], options.variant, attrs)
-        atomic_write_json(phases_file, {
-            "format": PHASES_FORMAT, "suite": options.suite, "task_index": options.task, "task": name,
-            "variant": options.variant, "image_size": options.size,
-            "demos": {f"demo_{k}": {"init_index": d.init_index, "length": int(d.record.actions.shape[0]),
-                                    "rollout_steps": d.rollout_steps, "subtasks": d.subtasks, "phases": d.phases,
-                                    "truth": d.truth}
-                      for k, d in enumerate(demos)},
-        })
-    return GenerateReport(file, phases_file, len(demos), attempts, failed, time.perf_counter() - start, steps)
+    staging = out / f".staging-{name}"
+    lock_path = out / f".{name}_demo.lock"
+    allowed = options.max_attempts or 3 * options.demos
+    if executor is None:
+        from annotate.executors.local import InlineExecutor
+
+        executor = InlineExecutor()
+    with open(lock_path, "w") as lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise ValueError(f"another generate run is writing {name} to {out}; wait for it or choose another --out") from None
+        shutil.rmtree(staging, ignore_errors=True)
+        staging.mkdir()
+        try:
+            results = _run_attempts(options, executor, inits, bddl_path, staging, allowed, progress, WorkerDied)
+            unscriptable = [results[n] for n in sorted(results) if results[n]["status"] == "unscriptable"]
+            if unscriptable:
+                raise ScriptError(unscriptable[0]["reason"])
+            kept, _ = kept_attempts(results, options.demos, allowed)
+            # Attempts 0..last kept (all of them when short of demos): never one past it (see above).
+            considered = [results[n] for n in range(kept[-1] + 1 if len(kept) >= options.demos else len(results))]
+            demos = [load_staged(attempt_folder(staging, n)) for n in kept]
+            if demos:
+                _write(file, phases_file, options, name, bddl_path, demos,
+                       [r for r in considered if r["status"] != "ok"])
+        finally:
+            shutil.rmtree(staging, ignore_errors=True)
+            lock_path.unlink(missing_ok=True)
+    failures = [r for r in considered if r["status"] != "ok"]
+    return GenerateReport(file, phases_file, len(demos), len(considered), [r["init_index"] for r in failures],
+                          time.perf_counter() - start, sum(r["steps"] for r in considered),
+                          [{"init_index": r["init_index"], "reason": r["reason"]} for r in failures])
 
 
-def generate_task(options: GenerateOptions, _ctx: Any = None) -> GenerateReport:
-    """The whole attempt loop as one executor task (`annotate libero generate --executor ray`): the
-    same demos as inline, no speed-up yet (follow-up: one task per initial state)."""
-    return generate(options)
+def _run_attempts(options: GenerateOptions, executor: Any, inits: np.ndarray, bddl_path: Path, staging: Path,
+                  allowed: int, progress: Callable[[int, int, bool], None] | None,
+                  worker_died: type) -> dict[int, dict[str, Any]]:
+    """Attempts over the executor, a window of them in flight; their records by attempt number."""
+    results: dict[int, dict[str, Any]] = {}
+    inflight: dict[Any, Attempt] = {}
+    next_n = 0
+    settled = 0  # attempts reported to `progress`, in order
+    with executor:
+        ctx = executor.context(attempt_context(options, bddl_path, inits, staging))
+        while True:
+            interrupt.check()
+            kept, decided = kept_attempts(results, options.demos, allowed)
+            ok = sum(1 for r in results.values() if r["status"] == "ok")
+            decided = decided or any(r["status"] == "unscriptable" for r in results.values())
+            while (not decided and next_n < allowed and len(inflight) < executor.workers
+                   and ok + len(inflight) < options.demos):
+                attempt = Attempt(next_n, (options.first_init + next_n) % len(inits))
+                inflight[executor.submit(run_attempt, [attempt], ctx)] = attempt
+                next_n += 1
+            if not inflight:
+                break
+            for handle, records in executor.wait(list(inflight)):
+                attempt = inflight.pop(handle)
+                res = records if isinstance(records, worker_died) else records[0]
+                if isinstance(res, worker_died):
+                    res = {"n": attempt.n, "init_index": attempt.init_index, "status": "failed",
+                           "reason": res.reason, "steps": 0, "seconds": 0.0}
+                results[attempt.n] = res
+            while settled in results:
+                kept_now = sum(1 for n in range(settled + 1) if results[n]["status"] == "ok")
+                if progress is not None and kept_now <= options.demos:
+                    progress(settled + 1, kept_now, results[settled]["status"] == "ok")
+                settled += 1
+    return results
+
+
+def _write(file: Path, phases_file: Path, options: GenerateOptions, name: str, bddl_path: Path,
+           demos: list[GeneratedDemo], failures: list[dict[str, Any]]) -> None:
+    """The task's LIBERO demo file and its phases file, from the kept demos in attempt order."""
+    attrs = data_attrs(options.suite, name, bddl_path, options.size) if options.variant == hdf5.ORIGINAL else None
+    hdf5.write_file(file, [d.record for d in demos], options.variant, attrs)
+    atomic_write_json(phases_file, {
+        "format": PHASES_FORMAT, "suite": options.suite, "task_index": options.task, "task": name,
+        "variant": options.variant, "image_size": options.size,
+        "demos": {f"demo_{k}": {"init_index": d.init_index, "length": int(d.record.actions.shape[0]),
+                                "rollout_steps": d.rollout_steps, "subtasks": d.subtasks, "phases": d.phases,
+                                "truth": d.truth}
+                  for k, d in enumerate(demos)},
+        "failed_attempts": [{"init_index": r["init_index"], "reason": r["reason"]} for r in failures],
+    })

@@ -227,6 +227,11 @@ def script_for(scene: LiberoScene, task: Task) -> Script:
     return Script(subtasks, waypoints)
 
 
+def step_budget(script: Script) -> int:
+    """The most env steps a script can take (each waypoint ends at its limit at the latest)."""
+    return sum(wp.max_steps if wp.kind == "reach" else wp.max_steps // 4 for wp in script.waypoints)
+
+
 def run_script(scene: LiberoScene, script: Script, on_step: Callable[[np.ndarray], None],
                controller: PoseController | None = None,
                after_step: Callable[[np.ndarray], None] | None = None) -> Rollout:

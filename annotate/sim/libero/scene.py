@@ -159,6 +159,30 @@ class LiberoScene:
         self.env.step(np.asarray(action, dtype=np.float64))
         return self.flat_state()
 
+    def restart_dynamics(self) -> None:
+        """Forget what earlier rollouts on this scene left behind, before a rollout starts.
+
+        A cached scene serves many rollouts (one worker runs many generate attempts), and the
+        simulator carries more than the flattened state from one to the next: the arm
+        controller's cached end-effector pose (a fresh scene's is the reset pose, a used one's
+        where the last rollout ended; a zero action moves toward it), the Panda gripper's ramped
+        finger command, MuJoCo's solver warm start and robosuite's step counters. All are set
+        to the values of a freshly built scene, with the controller told to read the state
+        anew, so that a rollout depends on its initial state only, never on which attempts this
+        process ran before it (the bytes of `--workers 1` and `--workers N` then agree).
+        """
+        inner = self.env.env
+        for robot in inner.robots:
+            robot.controller.new_update = True
+            if getattr(robot, "gripper", None) is not None:
+                robot.gripper.current_action = np.zeros(robot.gripper.dof)
+        self.data.qacc_warmstart[:] = 0.0
+        self.data.ctrl[:] = 0.0
+        if self.model.na:
+            self.data.act[:] = 0.0
+        inner.timestep = 0
+        inner.cur_time = 0
+
     def ee_pos(self) -> np.ndarray:
         return np.array(self.data.site_xpos[self.grip_site])
 

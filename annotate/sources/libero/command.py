@@ -148,12 +148,17 @@ def _print_layouts(out: Path) -> None:
 @app.command(
     epilog=epilog(
         ["annotate libero generate --suite libero_spatial --task 0 --demos 5 --out demos/",
+         "annotate libero generate --suite libero_spatial --task 0 --demos 20 --workers 4 --out demos/  # 4 attempts at a time",
          "annotate libero generate --suite libero_goal --task 8 --demos 2 --variant openvla --out demos_ovla/",
          "annotate libero --input demos/ --out annotations/libero_generated  # then annotate them"],
         "Writes <task>_demo.hdf5 (only successful demos) and <task>_demo.phases.json (the scripted phases, "
         "the subtask each belongs to, and the simulator's boxes and gripper pixel per step: the ground "
-        "truth benchmarks/bench_libero.py scores the annotation against). Attempt i starts from the "
-        "task's benchmark initial state --seed + i, as generate's seeds do for ClevrSkills.",
+        "truth benchmarks/bench_libero.py scores the annotation against; and the failed attempts with "
+        "their reasons). Attempt i starts from the task's benchmark initial state --seed + i, as "
+        "generate's seeds do for ClevrSkills. Each attempt is one task for the executor: --workers "
+        "attempts run at once (each worker builds the task's scene once), and the first --demos "
+        "successes in initial-state order are kept, so the file is byte-identical for any --workers "
+        "and either --executor.",
     ),
 )
 def generate(
@@ -165,6 +170,7 @@ def generate(
     image_size: Annotated[Optional[int], typer.Option(help="Frame side in pixels. Default: 128 original, 256 openvla.")] = None,
     seed: Annotated[int, typer.Option("--seed", help="First of the task's benchmark initial states; attempt i starts from state seed + i.")] = 0,
     max_init_states: Annotated[Optional[int], typer.Option(help="Initial states to try at most. Default: 3 x --demos.")] = None,
+    workers: Annotated[int, typer.Option(help="Attempts run at once, one simulator process each (at most --demos at a time; the demos are identical for any number).")] = default_workers(),
     overwrite: Annotated[bool, typer.Option("--overwrite/--no-overwrite", help="Replace the task's demo file in --out if it exists.")] = False,
     quiet: Quiet = False,
     first_init: Annotated[Optional[int], typer.Option("--first-init", hidden=True, help="Old name of --seed.")] = None,
@@ -174,25 +180,22 @@ def generate(
     max_retries: MaxRetries = DEFAULT_MAX_RETRIES,
 ) -> None:
     """Scripted waypoint demos of a LIBERO task, in LIBERO's own HDF5 format."""
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-
-    from annotate.sim.libero.generate import GenerateOptions
-    from annotate.sim.libero.generate import generate as run_generate
     from annotate.executors.base import ExecutorUnavailable
+    from annotate.sim.libero.generate import GenerateOptions
     from annotate.sim.libero.policy import ScriptError
 
     if demos < 1:
         fail("--demos must be at least 1")
     if image_size is not None and image_size < 16:
         fail("--image-size must be at least 16")
+    if workers < 1:
+        fail("--workers must be at least 1")
     seed = first_init if first_init is not None else seed
     max_init_states = max_attempts if max_attempts is not None else max_init_states
     if max_init_states is not None and max_init_states < 1:
         fail("--max-init-states must be at least 1")
-    options = GenerateOptions(suite=suite, task=task, demos=demos, out=out, variant=variant.value,
+    options = GenerateOptions(suite=suite, task=task, demos=demos, out=out.resolve(), variant=variant.value,
                               image_size=image_size, max_attempts=max_init_states, first_init=seed)
-    columns = [TextColumn("[bold]generate"), BarColumn(), MofNCompleteColumn(), TextColumn("attempts {task.fields[attempts]}"),
-               TimeElapsedColumn()]
     try:
         if not overwrite and any(Path(out).glob("*_demo.hdf5")):
             from annotate.sim.libero.generate import benchmark_task
@@ -200,27 +203,72 @@ def generate(
             name = benchmark_task(suite, task)[0]
             if (Path(out) / f"{name}_demo.hdf5").exists():
                 fail(f"--out {out} already holds {name}_demo.hdf5; pass --overwrite to replace it, or choose another --out")
-        ex = open_executor(executor, 1, ray_address, max_retries, None)
-        with ex, Progress(*columns, console=console, disable=quiet) as bar:
-            job = bar.add_task("generate", total=demos, attempts=0)
-            if ex.kind == "local":
-                report = run_generate(options, lambda attempts, kept, ok: bar.update(job, completed=kept, attempts=attempts))
-            else:  # one task; a Ray worker's cwd is not ours, so the folder goes absolute
-                from dataclasses import replace
-
-                from annotate.executors.base import run_one
-                from annotate.sim.libero.generate import generate_task
-
-                report = run_one(ex, generate_task, replace(options, out=Path(out).resolve()))
+        # No more processes than attempts that can be in flight: at most --demos (see generate()).
+        local_workers = min(workers, demos, max_init_states or 3 * demos)
+        ex = open_executor(executor, workers if getattr(executor, "value", executor) == "ray" else local_workers,
+                           ray_address, max_retries, None, preload=("annotate.sim.libero.generate",))
+        report = _generate_with_progress(options, ex, quiet)
     except (ValueError, ScriptError, ExecutorUnavailable) as exc:
         fail(str(exc))
-    if report.kept == 0:
-        console.print(f"[bold red]error:[/] no attempt succeeded ({report.attempts} tried, initial states {report.failed_inits}); nothing written")
-        raise typer.Exit(3)
-    console.print(f"wrote {report.kept} demo(s) to {report.file}\n  phases and simulator truth: {report.phases_file}\n"
-                  f"  {report.attempts} attempt(s), {len(report.failed_inits)} failed, {report.steps} steps, {report.seconds:.0f} s")
-    console.print(f"next: annotate libero --input {shlex.quote(str(Path(out).resolve()))} --out {shlex.quote(str(Path(out).resolve()))}_annotated --suite {shlex.quote(suite)}", soft_wrap=True)
+    _print_generate_summary(report, out, suite, demos)
     raise typer.Exit(0 if report.kept == demos else 3)
+
+
+def _generate_with_progress(options, executor, quiet: bool):  # type: ignore[no-untyped-def]
+    """Run the attempts under a bar of kept demos (attempts and failures beside it) and a row of
+    simulated steps with its rate and ETA, fed by the workers' step reports as ClevrSkills' generate is."""
+    import tempfile
+    import time
+    from contextlib import nullcontext
+
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from annotate.progress import StepsBar, listening, rate_text
+    from annotate.sim.libero.generate import generate as run_generate
+
+    wanted = options.demos
+    columns = [TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.fields[count]}"),
+               TextColumn("{task.fields[rate]}"), TextColumn("{task.fields[rejected]}"), TimeElapsedColumn(),
+               TextColumn("ETA {task.fields[eta]}")]
+    start = time.perf_counter()
+    with Progress(*columns, console=console, disable=quiet) as bar:
+        task = bar.add_task("generate", total=wanted, count=f"0/{wanted}", rate="-", rejected="attempts 0, failed 0",
+                            eta="-:--:--")
+        steps = StepsBar(bar, wanted, start, task)  # of each attempt's step budget (it ends when the script does)
+        failed = [0]
+
+        def progress(attempts: int, kept: int, ok: bool) -> None:
+            failed[0] += not ok
+            bar.update(task, completed=kept, count=f"{kept}/{wanted}",
+                       rate=rate_text(kept, time.perf_counter() - start, "demo"),
+                       rejected=f"attempts {attempts}, failed {failed[0]}")
+
+        with listening(Path(tempfile.mkdtemp(prefix="hyt-progress-")), steps.poll) if not quiet else nullcontext():
+            return run_generate(options, progress, executor)
+
+
+def _print_generate_summary(report, out: Path, suite: str, demos: int) -> None:  # type: ignore[no-untyped-def]
+    """Kept and failed attempts (with why), throughput, and the command that annotates the result."""
+    from annotate.progress import rate_text
+
+    for f in report.failures[:10]:
+        console.print(f"  [yellow]failed[/] initial state {f['init_index']}: {f['reason']}")
+    if len(report.failures) > 10:
+        console.print(f"  ... and {len(report.failures) - 10} more (all in {report.phases_file})")
+    if report.kept == 0:
+        console.print(f"[bold red]error:[/] no attempt succeeded ({report.attempts} tried, initial states "
+                      f"{report.failed_inits}); nothing written; try another --seed or more --max-init-states")
+        raise typer.Exit(3)
+    step_rate = rate_text(report.steps, report.seconds, "step")
+    console.print(f"wrote {report.kept}/{demos} demo(s) to {report.file}\n  phases and simulator truth: {report.phases_file}\n"
+                  f"  {report.attempts} attempt(s), {len(report.failed_inits)} failed, {report.steps} steps, "
+                  f"{report.seconds:.0f} s: {rate_text(report.kept, report.seconds, 'demo')}, {step_rate}")
+    if report.kept < demos:
+        console.print(f"[red]fewer demos than asked for[/]: {report.attempts} initial states tried; "
+                      "try another --seed or more --max-init-states")
+    target = Path(out).resolve()
+    console.print(f"next: annotate libero --input {shlex.quote(str(target))} --out {shlex.quote(str(target))}_annotated "
+                  f"--suite {shlex.quote(suite)}", soft_wrap=True)
 
 
 libero_app = app  # the name cli.py used before the registry

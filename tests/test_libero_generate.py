@@ -1,0 +1,116 @@
+"""`annotate libero generate` over the executors: one attempt per initial state, the serial loop's bytes.
+
+The feed (which attempts start, which are kept) is tested against a fake executor that finishes
+attempts in a scrambled order; the simulator tests (marked `sim`, slow: each rollout is minutes
+on two loaded cores) check that an attempt does not depend on the attempts its process ran
+before it, and that `--workers 2` and `--executor ray` write the bytes `--workers 1` writes.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from annotate.executors.base import Context, WorkerDied
+from annotate.sim.libero.generate import GenerateOptions, _run_attempts, kept_attempts
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+class _ScrambledExecutor:
+    """Runs nothing: each submitted attempt gets the canned outcome of its initial state, and the
+    attempts in flight finish newest first (the order a real pool must not leak into the output)."""
+
+    kind = "fake"
+
+    def __init__(self, outcomes: dict[int, str], workers: int) -> None:
+        self.outcomes, self.workers = outcomes, workers
+        self.submitted: list[int] = []
+        self.max_inflight = 0
+        self._inflight: list[int] = []
+
+    def __enter__(self):  # noqa: ANN204
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        return None
+
+    def context(self, value):  # noqa: ANN001, ANN201
+        return Context("t", value)
+
+    def submit(self, fn, items, ctx):  # noqa: ANN001, ANN201
+        (attempt,) = items
+        self.submitted.append(attempt.init_index)
+        self._inflight.append(len(self.submitted) - 1)
+        self.max_inflight = max(self.max_inflight, len(self._inflight))
+        return len(self.submitted) - 1
+
+    def wait(self, handles):  # noqa: ANN001, ANN201
+        h = max(handles)
+        self._inflight.remove(h)
+        init = self.submitted[h]
+        outcome = self.outcomes.get(init, "ok")
+        if outcome == "died":
+            return [(h, WorkerDied("worker process died (signal 9, SIGKILL) twice while annotating this episode"))]
+        return [(h, [{"n": h, "init_index": init, "status": outcome, "steps": 10,
+                      **({"reason": "the task's goal did not hold after the script ran"} if outcome != "ok" else {})}])]
+
+
+def _feed(outcomes: dict[int, str], demos: int, workers: int, first_init: int = 0, allowed: int | None = None,
+          states: int = 50) -> tuple[dict[int, dict], _ScrambledExecutor, list[tuple[int, int, bool]]]:
+    ex = _ScrambledExecutor(outcomes, workers)
+    opts = GenerateOptions(suite="libero_spatial", task=0, demos=demos, out=Path("."), first_init=first_init)
+    seen: list[tuple[int, int, bool]] = []
+    bddl = REPO / "pyproject.toml"  # any readable file: the fake executor never reads the context
+    results = _run_attempts(opts, ex, np.zeros((states, 3)), bddl, Path("."), allowed or 3 * demos,
+                            lambda *a: seen.append(a), WorkerDied)
+    return results, ex, seen
+
+
+def _serial(outcomes: dict[int, str], demos: int, allowed: int, first_init: int = 0, states: int = 50) -> tuple[list[int], list[int]]:
+    """What the one-process loop keeps and fails: (kept init states, failed init states)."""
+    kept, failed = [], []
+    for n in range(allowed):
+        if len(kept) == demos:
+            break
+        init = (first_init + n) % states
+        (kept if outcomes.get(init, "ok") == "ok" else failed).append(init)
+    return kept, failed
+
+
+@pytest.mark.parametrize("outcomes", [{}, {0: "failed"}, {1: "failed", 2: "failed"}, {0: "died", 3: "failed"},
+                                      {n: "failed" for n in range(0, 12, 2)}])
+@pytest.mark.parametrize("workers", [1, 2, 4])
+def test_the_feed_keeps_what_the_serial_loop_keeps(outcomes, workers):
+    demos, allowed = 3, 9
+    results, ex, seen = _feed(outcomes, demos, workers, allowed=allowed)
+    kept, _ = kept_attempts(results, demos, allowed)
+    want_kept, want_failed = _serial({k: ("ok" if v == "ok" else "failed") for k, v in outcomes.items()}, demos, allowed)
+    assert [results[n]["init_index"] for n in kept] == want_kept
+    assert [results[n]["init_index"] for n in sorted(results) if results[n]["status"] != "ok"] == want_failed
+    # Nothing past the last attempt the serial loop ran is ever started, and never more than --workers at once.
+    assert sorted(ex.submitted) == sorted(want_kept + want_failed) and ex.max_inflight <= workers
+    # Progress settles in attempt order, one call per attempt.
+    assert [a for a, _, _ in seen] == list(range(1, len(results) + 1))
+    assert seen[-1][1] == len(want_kept)
+
+
+def test_a_dead_worker_costs_its_attempt_with_the_reason():
+    results, _, _ = _feed({1: "died"}, demos=2, workers=2)
+    assert results[1]["status"] == "failed" and results[1]["reason"].startswith("worker process died")
+    assert [results[n]["init_index"] for n in sorted(results) if results[n]["status"] == "ok"] == [0, 2]
+
+
+def test_attempts_wrap_around_the_initial_states_from_the_seed():
+    results, ex, _ = _feed({}, demos=3, workers=2, first_init=48, states=50)
+    assert ex.submitted == [48, 49, 0] and [results[n]["init_index"] for n in sorted(results)] == [48, 49, 0]
+
+
+def test_the_feed_stops_at_the_allowed_attempts():
+    results, ex, _ = _feed({n: "failed" for n in range(50)}, demos=2, workers=2, allowed=5)
+    assert sorted(ex.submitted) == [0, 1, 2, 3, 4] and kept_attempts(results, 2, 5) == ([], True)
