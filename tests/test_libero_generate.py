@@ -122,11 +122,11 @@ _ATTEMPTS = """
 import json, sys
 from pathlib import Path
 from annotate.sim.libero.generate import Attempt, GenerateOptions, attempt_context, benchmark_task, run_attempt
-staging, inits = Path(sys.argv[1]), [int(i) for i in sys.argv[2].split(",")]
+staging, seed, count = Path(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3])
 name, bddl, states = benchmark_task("libero_spatial", 0)
 ctx = attempt_context(GenerateOptions(suite="libero_spatial", task=0, demos=1, out=staging), bddl, states, staging)
 staging.mkdir(parents=True, exist_ok=True)
-print(json.dumps([run_attempt(Attempt(i, i), ctx) for i in inits]))
+print(json.dumps([run_attempt(Attempt(n, seed + n), ctx) for n in range(count)]))
 """
 
 
@@ -140,34 +140,39 @@ def _without_time(records: list[dict]) -> list[dict]:
 
 @pytest.mark.sim
 def test_an_attempt_does_not_depend_on_the_attempts_before_it(tmp_path):
-    """Attempt 1 alone in a fresh process, and attempt 1 after attempt 0 on the same cached scene:
-    the same rollout, the same staged bytes (two processes at once, each with its own scene)."""
-    runs = {"alone": "1", "after": "0,1"}
-    procs = {name: subprocess.Popen([sys.executable, "-c", _ATTEMPTS, str(tmp_path / name), inits], cwd=REPO,
+    """Attempt k = 1 of a run from --seed 1 (initial state 2): alone in a fresh process, and after
+    attempt 0 (initial state 1) on the same process's cached scene. Two processes at once, each with
+    its own scene: the same rollout (every action and state: the digest), the same outcome, and
+    when it succeeds the same staged bytes."""
+    runs = {"alone": ("2", "1"), "after": ("1", "2")}  # (first initial state, attempts)
+    procs = {name: subprocess.Popen([sys.executable, "-c", _ATTEMPTS, str(tmp_path / name), *args], cwd=REPO,
                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-             for name, inits in runs.items()}
+             for name, args in runs.items()}
     records = {}
     for name, proc in procs.items():
         out, err = proc.communicate(timeout=1500)
         assert proc.returncode == 0, err[-3000:]
         records[name] = json.loads(out.strip().splitlines()[-1])
     alone, after = records["alone"][0], records["after"][1]
-    assert alone["status"] == "ok", alone  # a failed attempt stages nothing: the comparison would be empty
-    assert _without_time([alone]) == _without_time([after])
-    staged = {name: _files(tmp_path / name / "attempt_1") for name in runs}
-    assert staged["alone"] and staged["alone"].keys() == staged["after"].keys()
+    assert alone["init_index"] == after["init_index"] == 2 and alone["steps"] > 0 and alone["digest"]
+    keys = ("init_index", "status", "steps", "digest", "reason")
+    assert {k: alone.get(k) for k in keys} == {k: after.get(k) for k in keys}
+    staged = {name: _files(tmp_path / name / f"attempt_{n}") for name, n in (("alone", 0), ("after", 1))}
+    assert staged["alone"].keys() == staged["after"].keys() and bool(staged["alone"]) == (alone["status"] == "ok")
     for file, data in staged["alone"].items():
-        assert data == staged["after"][file], f"attempt_1/{file} differs after attempt 0 ran in the same process"
+        assert data == staged["after"][file], f"{file} of the staged demo differs after attempt 0 ran in the same process"
+    print("determinism:", records)
 
 
 _GEN = ("libero", "generate", "--suite", "libero_spatial", "--task", "0", "--demos", "2", "--quiet")
 
 
-def _cli(*args: object, timeout: float = 1500) -> subprocess.CompletedProcess[str]:
+def _cli(*args: object, timeout: float = 1500, extra_env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
     import os
 
     env = {k: v for k, v in os.environ.items() if not k.startswith(("HYT_TEST_", "RAY_ADDRESS"))}
     env |= {"PYTHONPATH": str(REPO), "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0", "RAY_USAGE_STATS_ENABLED": "0"}
+    env |= extra_env or {}
     return subprocess.run([sys.executable, "-c", "from cli import main; main()", *map(str, args)], cwd=REPO, env=env,
                           capture_output=True, text=True, timeout=timeout)
 
@@ -205,3 +210,20 @@ def test_ray_writes_the_bytes_of_one_worker(one_worker, tmp_path):
     res = _cli(*_GEN, "--out", tmp_path / "ray", "--executor", "ray", "--workers", "2")
     assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
     _same_files(one_worker, tmp_path / "ray")
+
+
+@pytest.mark.ray
+def test_an_attempt_whose_worker_always_dies_is_a_failed_attempt_with_the_reason(tmp_path):
+    """The test hook SIGKILLs the Ray worker as attempt init_1 starts, every time (before any
+    simulation, so this runs in seconds): the run goes on, reports the attempt failed with why,
+    writes nothing and exits 3."""
+    pytest.importorskip("ray")
+    pytest.importorskip("libero.libero")
+    out = tmp_path / "out"
+    res = _cli("libero", "generate", "--suite", "libero_spatial", "--task", "0", "--seed", "1", "--max-init-states", "1",
+               "--out", out, "--executor", "ray", "--workers", "1", "--max-retries", "1", "--quiet", timeout=600,
+               extra_env={"HYT_TEST_KILL_KEY": "init_1", "HYT_TEST_KILL_ALWAYS": "1"})
+    text = " ".join((res.stdout + res.stderr).split())
+    assert res.returncode == 3, res.stdout[-2000:] + res.stderr[-2000:]
+    assert "failed initial state 1: worker process died" in text and "no attempt succeeded" in text
+    assert not out.exists() or not [p for p in out.rglob("*") if p.is_file()], "something was left in --out"

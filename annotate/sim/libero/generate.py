@@ -117,6 +117,17 @@ def _robosuite_pixel(scene: LiberoScene, point: np.ndarray, size: int) -> list[i
     return [int(v) for v in project_points_from_world_to_camera(point[None], m, size, size)[0]]
 
 
+def _digest(*series: list[np.ndarray]) -> str:
+    """A short hash of a rollout's per-step arrays: compares two rollouts, a failed one included."""
+    import hashlib
+
+    h = hashlib.sha256()
+    for steps in series:
+        for a in steps:
+            h.update(np.ascontiguousarray(a, dtype=np.float64).tobytes())
+    return h.hexdigest()[:16]
+
+
 def rollout_demo(scene: LiberoScene, init_state: np.ndarray, size: int, variant: str) -> tuple[GeneratedDemo | None, Rollout]:
     """Run the script from one initial state; the recorded demo if the task succeeded."""
     task = parse_task(scene.bddl_path.read_text())
@@ -167,6 +178,7 @@ def rollout_demo(scene: LiberoScene, init_state: np.ndarray, size: int, variant:
     budget = step_budget(script)
     rollout = run_script(scene, script, before_step, PoseController(scene),
                          after_step if variant == hdf5.ORIGINAL else None)
+    rollout.digest = _digest(rec["actions"], rec["states"])
     report(budget, budget)  # of the step budget: a script that reaches its waypoints early jumps to the end
     for _ in range(5):  # let a released object come to rest before judging success
         scene.env.step(settle)
@@ -282,7 +294,7 @@ def run_attempt(attempt: Attempt, ctx: AttemptContext) -> dict[str, Any]:
     except Exception as exc:  # a simulator error costs this attempt only; it is recorded with its reason
         return record | {"status": "failed", "reason": f"simulator error {type(exc).__name__}: {exc}",
                          "seconds": time.perf_counter() - start}
-    record["steps"] = rollout.steps
+    record |= {"steps": rollout.steps, "digest": rollout.digest}
     if demo is None:
         return record | {"status": "failed", "reason": "the task's goal did not hold after the script ran",
                          "seconds": time.perf_counter() - start}
@@ -324,6 +336,8 @@ def generate(options: GenerateOptions, progress: Callable[[int, int, bool], None
 
     start = time.perf_counter()
     name, bddl_path, inits = benchmark_task(options.suite, options.task)
+    if len(inits) == 0:
+        raise ValueError(f"{options.suite} task {options.task} has no benchmark initial states to start from")
     out = Path(options.out).resolve()
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {out} is a file, not a folder")

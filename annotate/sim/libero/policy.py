@@ -77,6 +77,7 @@ class Rollout:
     phases: list[PhaseRecord] = field(default_factory=list)
     steps: int = 0
     completed: bool = False
+    digest: str = ""  # of every action and state the rollout took (set by the recorder), failed or not
 
 
 class PoseController:
