@@ -41,7 +41,7 @@ def run(args: argparse.Namespace, workers: int, out: Path) -> dict[str, object]:
     env = os.environ | {"PYTHONPATH": str(REPO), "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0", "RAY_USAGE_STATS_ENABLED": "0"}
     before = _load()
     start = time.perf_counter()
-    res = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True)
+    res = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, check=False)
     wall = time.perf_counter() - start
     if res.returncode not in (0, 3):
         sys.exit(f"workers {workers}: exit {res.returncode}\n{res.stdout[-2000:]}\n{res.stderr[-2000:]}")

@@ -34,23 +34,23 @@ class _ScrambledExecutor:
         self.max_inflight = 0
         self._inflight: list[int] = []
 
-    def __enter__(self):  # noqa: ANN204
+    def __enter__(self):
         return self
 
     def __exit__(self, *exc: object) -> None:
         return None
 
-    def context(self, value):  # noqa: ANN001, ANN201
+    def context(self, value):
         return Context("t", value)
 
-    def submit(self, fn, items, ctx):  # noqa: ANN001, ANN201
+    def submit(self, fn, items, ctx):
         (attempt,) = items
         self.submitted.append(attempt.init_index)
         self._inflight.append(len(self.submitted) - 1)
         self.max_inflight = max(self.max_inflight, len(self._inflight))
         return len(self.submitted) - 1
 
-    def wait(self, handles):  # noqa: ANN001, ANN201
+    def wait(self, handles):
         h = max(handles)
         self._inflight.remove(h)
         init = self.submitted[h]
@@ -174,7 +174,7 @@ def _cli(*args: object, timeout: float = 1500, extra_env: dict[str, str] | None 
     env |= {"PYTHONPATH": str(REPO), "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0", "RAY_USAGE_STATS_ENABLED": "0"}
     env |= extra_env or {}
     return subprocess.run([sys.executable, "-c", "from cli import main; main()", *map(str, args)], cwd=REPO, env=env,
-                          capture_output=True, text=True, timeout=timeout)
+                          capture_output=True, text=True, timeout=timeout, check=False)
 
 
 def _same_files(a: Path, b: Path) -> None:

@@ -391,7 +391,7 @@ def _run_attempts(options: GenerateOptions, executor: Any, inits: np.ndarray, bd
         ctx = executor.context(attempt_context(options, bddl_path, inits, staging))
         while True:
             interrupt.check()
-            kept, decided = kept_attempts(results, options.demos, allowed)
+            _, decided = kept_attempts(results, options.demos, allowed)
             ok = sum(1 for r in results.values() if r["status"] == "ok")
             decided = decided or any(r["status"] == "unscriptable" for r in results.values())
             while (not decided and next_n < allowed and len(inflight) < executor.workers

@@ -36,7 +36,7 @@ def attempt_folder(staging: Path, attempt: int) -> Path:
     return staging / f"attempt_{attempt}"
 
 
-def stage_demo(folder: Path, demo: "GeneratedDemo") -> None:
+def stage_demo(folder: Path, demo: GeneratedDemo) -> None:
     """Write one demo into `folder` (replacing a leftover of an earlier, killed run)."""
     tmp = folder.with_name(f".{folder.name}.tmp{os.getpid()}")
     shutil.rmtree(tmp, ignore_errors=True)
@@ -51,7 +51,7 @@ def stage_demo(folder: Path, demo: "GeneratedDemo") -> None:
     os.replace(tmp, folder)
 
 
-def load_staged(folder: Path) -> "GeneratedDemo":
+def load_staged(folder: Path) -> GeneratedDemo:
     """The demo a worker staged in `folder`."""
     from annotate.sim.libero.generate import GeneratedDemo
 
