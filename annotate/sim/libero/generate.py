@@ -13,6 +13,14 @@ the wild:
 
 Only demos that end in the task's success predicate are kept.
 
+Each attempt (one initial state) is one task for an executor (`run_attempt`): a worker builds
+the task's scene once and reuses it, stages a successful demo on disk, and returns a small
+record; the driver keeps the first N successes in attempt order and writes the file, so the
+output is the serial loop's, byte for byte, on any number of workers. That holds because a
+rollout restarts the scene's carried-over dynamics first (`LiberoScene.restart_dynamics`):
+before, an attempt run after others on the same scene took a different trajectory than the
+same attempt in a fresh process.
+
 Beside `<task>_demo.hdf5` goes `<task>_demo.phases.json`: per demo, the scripted phases and
 the subtasks they belong to (step indices in the file's own steps, after the dropped steps),
 and the simulator truth of every stored frame, recorded live at the instant the frame was
