@@ -163,17 +163,22 @@ class LiberoScene:
         """Forget what earlier rollouts on this scene left behind, before a rollout starts.
 
         A cached scene serves many rollouts (one worker runs many generate attempts), and the
-        simulator carries more than the flattened state from one to the next: the arm
-        controller's cached end-effector pose (a fresh scene's is the reset pose, a used one's
-        where the last rollout ended; a zero action moves toward it), the Panda gripper's ramped
-        finger command, MuJoCo's solver warm start and robosuite's step counters. All are set
-        to the values of a freshly built scene, with the controller told to read the state
+        simulator carries more than the flattened state from one to the next: the OSC
+        controller's orientation goal (robosuite only replaces it when an action turns the hand,
+        so the no-op settling steps hold whatever orientation the previous rollout ended with: a
+        fresh scene's is the reset pose's), its cached end-effector pose, the Panda gripper's
+        ramped finger command, MuJoCo's solver warm start and robosuite's step counters. All are
+        set to the values of a freshly built scene, with the controller told to read the state
         anew, so that a rollout depends on its initial state only, never on which attempts this
         process ran before it (the bytes of `--workers 1` and `--workers N` then agree).
         """
         inner = self.env.env
         for robot in inner.robots:
-            robot.controller.new_update = True
+            ctl = robot.controller
+            ctl.new_update = True
+            if hasattr(ctl, "goal_ori") and hasattr(ctl, "initial_ee_ori_mat"):
+                ctl.goal_ori = np.array(ctl.initial_ee_ori_mat)
+                ctl.goal_pos = np.array(ctl.initial_ee_pos)
             if getattr(robot, "gripper", None) is not None:
                 robot.gripper.current_action = np.zeros(robot.gripper.dof)
         self.data.qacc_warmstart[:] = 0.0
