@@ -8,7 +8,7 @@ build ~45 s on a loaded box, then ~1-2 s per recorded step: two camera renders a
 segmentation render), so the job is small: the defaults take ~10-15 minutes here. The machine
 is shared: the load average is printed before and after every run.
 
-    PYTHONPATH=. .venv/bin/python benchmarks/bench_libero_generate.py --demos 2 --workers 1 2
+    PYTHONPATH=. .venv/bin/python benchmarks/bench_libero_generate.py --demos 2 --seed 2 --workers 1 2
 """
 
 from __future__ import annotations
@@ -57,7 +57,7 @@ def main() -> None:
     ap.add_argument("--suite", default="libero_spatial")
     ap.add_argument("--task", type=int, default=0)
     ap.add_argument("--demos", type=int, default=2)
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seed", type=int, default=2, help="First initial state (task 0's states 2 and 3 both succeed).")
     ap.add_argument("--variant", default="original", choices=("original", "openvla"))
     ap.add_argument("--executor", default="local", choices=("local", "ray"))
     ap.add_argument("--workers", type=int, nargs="+", default=[1, 2])

@@ -164,7 +164,7 @@ def test_an_attempt_does_not_depend_on_the_attempts_before_it(tmp_path):
     print("determinism:", records)
 
 
-_GEN = ("libero", "generate", "--suite", "libero_spatial", "--task", "0", "--demos", "2", "--quiet")
+_GEN = ("libero", "generate", "--suite", "libero_spatial", "--task", "0", "--seed", "2", "--demos", "2", "--quiet")
 
 
 def _cli(*args: object, timeout: float = 1500, extra_env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
