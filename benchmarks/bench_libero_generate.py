@@ -9,6 +9,10 @@ segmentation render), so the job is small: the defaults take ~10-15 minutes here
 is shared: the load average is printed before and after every run.
 
     PYTHONPATH=. .venv/bin/python benchmarks/bench_libero_generate.py --demos 2 --seed 2 --workers 1 2
+    LP_NUM_THREADS=1 PYTHONPATH=. ...  # one llvmpipe render thread per worker (see README)
+
+Measured here (load average 1.8-4.2 from other users): 137.1 s at 1 worker, 126.5 s at 2 (1.08x);
+with LP_NUM_THREADS=1, 133.0 s and 104.4 s (1.27x); same bytes in every run.
 """
 
 from __future__ import annotations
