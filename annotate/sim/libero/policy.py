@@ -77,6 +77,7 @@ class Rollout:
     phases: list[PhaseRecord] = field(default_factory=list)
     steps: int = 0
     completed: bool = False
+    digest: str = ""  # of every action and state the rollout took (set by the recorder), failed or not
 
 
 class PoseController:
@@ -225,6 +226,11 @@ def script_for(scene: LiberoScene, task: Task) -> Script:
         subtasks += part.subtasks
         waypoints += part.waypoints
     return Script(subtasks, waypoints)
+
+
+def step_budget(script: Script) -> int:
+    """The most env steps a script can take (each waypoint ends at its limit at the latest)."""
+    return sum(wp.max_steps if wp.kind == "reach" else wp.max_steps // 4 for wp in script.waypoints)
 
 
 def run_script(scene: LiberoScene, script: Script, on_step: Callable[[np.ndarray], None],
