@@ -2,7 +2,8 @@
 
 `annotate_episode(ref, options) -> AnnotatedEpisode | EpisodeError` is the unit of work; this
 module maps it over the selected episodes (inline for one worker, a process pool otherwise),
-stages each result, and hands the staged episodes to the writer in the selection's order. A
+stages each result, and hands the staged episodes to the writer in the selection's order, each
+as soon as every one before it is staged, so the shards are written while the map still runs. A
 rerun of the same command skips every episode whose staged result is still current, so a killed
 run resumes where it stopped and ends with the same shards as an uninterrupted one.
 """
@@ -29,7 +30,7 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 from annotate import __version__
-from annotate.shards.dataset import BUILDING, STAGING, DatasetSpec, Staging, assemble, episode_table, read_manifest
+from annotate.shards.dataset import BUILDING, STAGING, Assembler, DatasetSpec, Staging, episode_table, read_manifest
 from annotate.episode import EpisodeError, EpisodeRef
 from annotate.shards.schema import frame_schema
 from annotate.shards.stats import episode_stats, image_stats_record
@@ -299,10 +300,16 @@ def _run_locked(spec: SourceSpec, selected: list[EpisodeRef], out: Path, keys: l
         t0 = time.perf_counter()
         _run_stages(executor, stages, pending, console, progress)
         timings["stages_s"] = round(time.perf_counter() - t0, 3)
+        dataset_spec = DatasetSpec(spec.name, spec.fps, spec.robot_type, schema, spec.feature_names,
+                                   spec.image_size if spec.with_images else None, file_mb, spec.image_shapes)
+        writer = _InOrder(Assembler(out, staging, dataset_spec, spec.episode_fields), keys, sidecars)
         t0 = time.perf_counter()
+        writer.feed()  # a resumed run's staged prefix goes in before the first new episode
         worker_s = _map(executor, WorkContext(spec, schema, str(out)), pending, sidecars, console, progress,
-                        total=len(selected), done=resumed)
+                        total=len(selected), done=resumed, on_result=writer.feed)
+        writer.feed()
         timings["map_s"] = round(time.perf_counter() - t0, 3)
+        timings["write_s"] = round(writer.seconds, 3)  # the part of map_s the driver spent writing shards
         timings["worker_seconds"] = round(worker_s, 3)
 
         for r in listing_rejects:
@@ -337,17 +344,36 @@ def _run_locked(spec: SourceSpec, selected: list[EpisodeRef], out: Path, keys: l
                     "elapsed_s": round(elapsed, 3),
                     "episodes_per_s": round(len(pending) / elapsed, 3) if elapsed > 0 else None},
         }
-        dataset_spec = DatasetSpec(spec.name, spec.fps, spec.robot_type, schema, spec.feature_names,
-                                   spec.image_size if spec.with_images else None, file_mb, spec.image_shapes)
-        assemble(out, staging, keys, dataset_spec, manifest, spec.episode_fields)
+        writer.assembler.finish(manifest)
         staging.remove()
     return RunSummary(out, listed, len(selected), len(ok), len(rejects), frames, resumed,
                       time.perf_counter() - start, rejects)
 
 
+class _InOrder:
+    """Feeds the writer the longest prefix of the run's keys whose results are in (`sidecars`),
+    each key once, in order: the shards get the same episodes in the same order whatever order the
+    workers finish in."""
+
+    def __init__(self, assembler: Assembler, keys: list[str], sidecars: dict[str, dict[str, Any]]) -> None:
+        self.assembler, self.keys, self.sidecars = assembler, keys, sidecars
+        self.next = 0
+        self.seconds = 0.0
+
+    def feed(self) -> None:
+        t0 = time.perf_counter()
+        while self.next < len(self.keys) and self.keys[self.next] in self.sidecars:
+            if self.sidecars[self.keys[self.next]]["status"] == "ok":
+                self.assembler.add(self.keys[self.next])
+            self.next += 1
+        self.seconds += time.perf_counter() - t0
+
+
 def _map(ex: Executor, wc: WorkContext, pending: list[EpisodeRef], sidecars: dict[str, dict[str, Any]],
-         console: Console, show: bool, total: int, done: int) -> float:
-    """Annotate and stage `pending` on the executor; returns the seconds the workers spent."""
+         console: Console, show: bool, total: int, done: int, on_result: Any = None) -> float:
+    """Annotate and stage `pending` on the executor; returns the seconds the workers spent.
+    `on_result()` runs after each result is recorded (the in-order writer), while the workers
+    already hold their next chunks."""
     columns = [TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.fields[count]}"),
                TextColumn("{task.fields[rate]}"), TextColumn("{task.fields[rejected]}"),
                TimeElapsedColumn(), TextColumn("ETA {task.fields[eta]}")]
@@ -378,6 +404,8 @@ def _map(ex: Executor, wc: WorkContext, pending: list[EpisodeRef], sidecars: dic
                     n = len(sidecars) - done
                     bar.update(task, advance=1, count=f"{len(sidecars)}/{total}",
                                rate=rate_text(n, time.perf_counter() - started, "episode"), rejected=f"rejected {rejected}")
+                    if on_result is not None:
+                        on_result()
             finally:
                 _progress_to(None)  # inline runs set it in this process
     return worker_s

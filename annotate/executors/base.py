@@ -88,20 +88,28 @@ def map_unordered(ex: Executor, fn: Callable[[Any, Any], Any], items: Sequence[A
     todo: list[list[int]] = [list(range(i, min(i + chunk, len(items)))) for i in range(0, len(items), chunk)]
     todo.reverse()  # pop() from the end = submit in item order
     inflight: dict[Handle, list[int]] = {}
-    while todo or inflight:
-        interrupt.check()
+    def refill() -> None:
         while todo and len(inflight) < window:
             idx = todo.pop()
             inflight[ex.submit(fn, [items[i] for i in idx], ctx)] = idx
+
+    while todo or inflight:
+        interrupt.check()
+        refill()
+        ready: list[tuple[int, Any]] = []
         for handle, result in ex.wait(list(inflight)):
             idx = inflight.pop(handle)
             if isinstance(result, WorkerDied):
                 if len(idx) == 1:
-                    yield idx[0], result
+                    ready.append((idx[0], result))
                 else:
                     todo.extend([i] for i in reversed(idx))
                 continue
-            yield from zip(idx, result, strict=True)
+            ready.extend(zip(idx, result, strict=True))
+        # The freed slots get their next chunks before the caller sees the results, so the time it
+        # spends on them (the in-order writer) overlaps the workers instead of idling them.
+        refill()
+        yield from ready
 
 
 def run_one(ex: Executor, fn: Callable[[Any, Any], Any], item: Any, value: Any = None) -> Any:

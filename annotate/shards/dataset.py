@@ -16,9 +16,10 @@ Layout of an output folder:
 Why staging: workers finish episodes in any order and a run may be killed at any moment, yet the
 shards must come out identical for any worker count and after any resume. So each worker writes
 its episode to `.staging/` as one Arrow IPC file plus a JSON sidecar, both by atomic rename (the
-sidecar last: it is the commit). Only when every episode is staged does the writer assemble the
-shards in the selection's order, assigning episode_index / index / task_index; it builds them in
-`.building/`, moves them into place, writes the manifest, then drops the staging folder. This
+sidecar last: it is the commit). The writer (`Assembler`) appends episodes to the shards in the
+selection's order as soon as every episode before them is staged, while the rest are still being
+annotated, assigning episode_index / index / task_index; it builds them in `.building/`, and once
+the last is in moves them into place, writes the manifest, then drops the staging folder. This
 module is the only code that touches the output folder.
 """
 
@@ -70,11 +71,19 @@ def dataset_files(out: Path) -> list[Path]:
     return sorted(p for p in found if p != out / MANIFEST)
 
 
-def file_digests(out: Path) -> dict[str, dict[str, Any]]:
+def file_digests(out: Path, known: dict[str, dict[str, Any]] | None = None) -> dict[str, dict[str, Any]]:
     """{relative path: {sha256, bytes}} of every data and meta file, so `annotate validate` can tell
-    a file changed after the run wrote it. The bytes are the same for any worker count, so are these."""
-    return {p.relative_to(out).as_posix(): {"sha256": sha256_file(p), "bytes": p.stat().st_size}
-            for p in dataset_files(out)}
+    a file changed after the run wrote it. The bytes are the same for any worker count, so are these.
+    `known`: digests the writer took as it closed each data file (while the run was still going),
+    trusted for files of that size."""
+    known = known or {}
+    out_digests = {}
+    for p in dataset_files(out):
+        rel = p.relative_to(out).as_posix()
+        size = p.stat().st_size
+        d = known.get(rel)
+        out_digests[rel] = d if d is not None and d["bytes"] == size else {"sha256": sha256_file(p), "bytes": size}
+    return out_digests
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:
@@ -234,6 +243,10 @@ class _ShardWriter:
         self.row_groups = 0
         self.writer: pq.ParquetWriter | None = None
         self.sink: pa.OSFile | None = None
+        self.path: Path | None = None
+        # {path relative to the dataset: {sha256, bytes}} of each closed file, hashed as it closes
+        # (while the map still runs), not all at the end
+        self.digests: dict[str, dict[str, Any]] = {}
 
     @property
     def location(self) -> tuple[int, int]:
@@ -246,6 +259,7 @@ class _ShardWriter:
         chunk, file = self.location
         path = self.root / DATA_PATH.format(chunk_index=chunk, file_index=file)
         path.parent.mkdir(parents=True, exist_ok=True)
+        self.path = path
         self.sink = pa.OSFile(str(path), "wb")
         self.writer = pq.ParquetWriter(
             self.sink, self.schema, compression=self.compression, use_dictionary=True,
@@ -265,39 +279,48 @@ class _ShardWriter:
             self.writer.close()
             self.sink.close()
             self.writer = self.sink = None
+            rel = self.path.relative_to(self.root).as_posix()
+            self.digests[rel] = {"sha256": sha256_file(self.path), "bytes": self.path.stat().st_size}
 
 
-def assemble(
-    out: Path,
-    staging: Staging,
-    ordered_keys: list[str],
-    spec: DatasetSpec,
-    manifest: dict[str, Any],
-    episode_fields: list[str],
-) -> dict[str, Any]:
-    """Build the final dataset from fully staged episodes, in `ordered_keys` order.
+class Assembler:
+    """Writes the final dataset from staged episodes fed in run order, one at a time, while the
+    rest of the run is still being annotated: the driver appends each episode as soon as every
+    episode before it is staged (a resumed run feeds the staged prefix first), so writing the
+    shards overlaps the map instead of following it.
 
-    Returns the totals it wrote. Rejected episodes are skipped; their sidecars feed the manifest.
+    Everything but the quantile histograms accumulates as episodes arrive. The histograms need
+    every feature's range before the first value is binned; the range is the exact min / max the
+    running moments already keep, so `finish` bins the numeric columns then, re-reading only those
+    columns of the staged episodes (memory-mapped) and rebuilding the index columns from the
+    episode lengths and tasks: the same integers as binning episode by episode, so stats.json is
+    the same bytes. Memory stays flat in the number of episodes but for a few ints per episode.
     """
-    build = out / BUILDING
-    shutil.rmtree(build, ignore_errors=True)
-    build.mkdir(parents=True)
-    ok_keys = [k for k in ordered_keys if (staging.sidecar(k) or {}).get("status") == "ok"]
 
-    numeric = [f for f in spec.schema if is_numeric(f.type)]
-    cameras = [f.name for f in spec.schema if f.type == IMAGE_TYPE]
-    running = _value_ranges(staging, ok_keys, numeric)
-    images = {name: ImageStats() for name in cameras}
+    def __init__(self, out: Path, staging: Staging, spec: DatasetSpec, episode_fields: list[str]) -> None:
+        self.out, self.staging, self.spec, self.episode_fields = out, staging, spec, episode_fields
+        self.build = out / BUILDING
+        shutil.rmtree(self.build, ignore_errors=True)
+        self.build.mkdir(parents=True)
+        self.numeric = [f for f in spec.schema if is_numeric(f.type)]
+        self.cameras = [f.name for f in spec.schema if f.type == IMAGE_TYPE]
+        self.moments = {f.name: RunningStats(dims=_dims(f)) for f in self.numeric}
+        self.images = {name: ImageStats() for name in self.cameras}
+        self.shards = _ShardWriter(self.build, spec.schema, spec.file_mb)
+        self.tasks: dict[str, int] = {}
+        self.episodes: list[dict[str, Any]] = []
+        self.keys: list[str] = []  # the written episodes, in order (the histogram pass rereads them)
+        self.offset = 0
 
-    shards = _ShardWriter(build, spec.schema, spec.file_mb)
-    tasks: dict[str, int] = {}
-    episodes: list[dict[str, Any]] = []
-    offset = 0
-    for episode_index, key in enumerate(ok_keys):
-        sidecar = staging.sidecar(key)
-        table = staging.table(key)
-        n = len(table)
-        task_index = tasks.setdefault(sidecar["task"], len(tasks))
+    def add(self, key: str) -> None:
+        """Append the staged episode `key` (the next one in run order); a rejected one is skipped."""
+        sidecar = self.staging.sidecar(key)
+        if (sidecar or {}).get("status") != "ok":
+            return
+        spec = self.spec
+        table = self.staging.table(key)
+        n, offset, episode_index = len(table), self.offset, len(self.episodes)
+        task_index = self.tasks.setdefault(sidecar["task"], len(self.tasks))
         index = np.arange(offset, offset + n, dtype=np.int64)
         table = (
             table.append_column("episode_index", pa.array(np.full(n, episode_index, dtype=np.int64)))
@@ -305,7 +328,7 @@ def assemble(
             .append_column("task_index", pa.array(np.full(n, task_index, dtype=np.int64)))
             .select(spec.schema.names)
         )
-        chunk, file = shards.write(table)
+        chunk, file = self.shards.write(table)
         row: dict[str, Any] = {
             "episode_index": episode_index,
             "tasks": [sidecar["task"]],
@@ -317,46 +340,99 @@ def assemble(
             "meta/episodes/chunk_index": 0,
             "meta/episodes/file_index": 0,
         }
-        for f in numeric:
+        for f in self.numeric:
             values = column_values(table.column(f.name))
-            running[f.name].add(values.reshape(n, -1))
+            self.moments[f.name].add(values.reshape(n, -1))
             for stat, v in episode_stats(values, feature_shape(f.type)).items():
                 row[f"stats/{f.name}/{stat}"] = v
-        for name in cameras:
+        for name in self.cameras:
             ep_images = staged_image_stats(sidecar, name) or image_episode_stats(
                 table.column(name).combine_chunks().field("bytes").to_pylist())
-            images[name].merge(ep_images)
+            self.images[name].merge(ep_images)
             for stat, v in ep_images.to_json().items():
                 row[f"stats/{name}/{stat}"] = v
-        for name in episode_fields:
+        for name in self.episode_fields:
             row[f"hyt/{name}"] = sidecar["episode"][name]
-        episodes.append(row)
-        offset += n
-    shards.close()
+        self.episodes.append(row)
+        self.keys.append(key)
+        self.offset += n
 
-    meta = build / "meta"
-    meta.mkdir(parents=True, exist_ok=True)
-    _write_tasks(meta / "tasks.parquet", tasks)
-    _write_episodes(build / EPISODES_PATH.format(chunk_index=0, file_index=0), episodes, episode_fields)
-    stats: dict[str, Any] = {}
-    if ok_keys:
-        stats = {f.name: running[f.name].to_json(feature_shape(f.type)) for f in numeric}
-        stats.update({name: images[name].to_json() for name in cameras})
-    atomic_write_json(meta / "stats.json", stats)
-    info = _info_json(spec, len(episodes), offset, len(tasks), shards.file_counter + 1)
-    atomic_write_json(meta / "info.json", info)
+    def finish(self, manifest: dict[str, Any]) -> dict[str, Any]:
+        """Close the shards, write the meta files, move the dataset into place, manifest last."""
+        out, build, spec = self.out, self.build, self.spec
+        self.shards.close()
+        meta = build / "meta"
+        meta.mkdir(parents=True, exist_ok=True)
+        _write_tasks(meta / "tasks.parquet", self.tasks)
+        _write_episodes(build / EPISODES_PATH.format(chunk_index=0, file_index=0), self.episodes, self.episode_fields)
+        stats: dict[str, Any] = {}
+        if self.episodes:
+            running = self._histograms()
+            stats = {f.name: running[f.name].to_json(feature_shape(f.type)) for f in self.numeric}
+            stats.update({name: self.images[name].to_json() for name in self.cameras})
+        atomic_write_json(meta / "stats.json", stats)
+        data_files = self.shards.file_counter + 1
+        atomic_write_json(meta / "info.json", _info_json(spec, len(self.episodes), self.offset, len(self.tasks), data_files))
 
-    # Swap the built folders in; the manifest, written last, marks the dataset complete.
-    for name in ("data", "meta"):
-        shutil.rmtree(out / name, ignore_errors=True)
-    (out / "data").mkdir(exist_ok=True)
-    for child in (build / "data").iterdir() if (build / "data").exists() else ():
-        os.replace(child, out / "data" / child.name)
-    os.replace(build / "meta", out / "meta")
-    shutil.rmtree(build, ignore_errors=True)
-    totals = {"episodes": len(episodes), "frames": offset, "tasks": len(tasks), "data_files": shards.file_counter + 1}
-    atomic_write_json(out / MANIFEST, {**manifest, "totals": totals, "files": file_digests(out), "complete": True})
-    return totals
+        # Swap the built folders in; the manifest, written last, marks the dataset complete.
+        for name in ("data", "meta"):
+            shutil.rmtree(out / name, ignore_errors=True)
+        (out / "data").mkdir(exist_ok=True)
+        for child in (build / "data").iterdir() if (build / "data").exists() else ():
+            os.replace(child, out / "data" / child.name)
+        os.replace(build / "meta", out / "meta")
+        shutil.rmtree(build, ignore_errors=True)
+        totals = {"episodes": len(self.episodes), "frames": self.offset, "tasks": len(self.tasks), "data_files": data_files}
+        digests = file_digests(out, known=self.shards.digests)
+        atomic_write_json(out / MANIFEST, {**manifest, "totals": totals, "files": digests, "complete": True})
+        return totals
+
+    def _histograms(self) -> dict[str, RunningStats]:
+        """The quantile histograms, bounded by the exact ranges now known (the index columns from 0,
+        as a reader that recomputes them assumes): the staged columns reread, the index columns
+        rebuilt from lengths and tasks."""
+        running = {}
+        for f in self.numeric:
+            m = self.moments[f.name]
+            lo, hi = (np.zeros(1), np.maximum(m.vmax, 0.0)) if f.name in INDEX_COLUMNS else (m.vmin, m.vmax)
+            running[f.name] = m.bounded(lo, hi)
+        staged = [f.name for f in self.numeric if f.name not in INDEX_COLUMNS]
+        for key in self.keys:
+            table = self.staging.table(key).select(staged)
+            for name in staged:
+                running[name].bin(column_values(table.column(name)).reshape(len(table), -1))
+        lengths = np.array([row["length"] for row in self.episodes], dtype=np.int64)
+        rebuilt = {
+            "episode_index": np.repeat(np.arange(len(lengths), dtype=np.int64), lengths),
+            "index": np.arange(self.offset, dtype=np.int64),
+            "task_index": np.repeat(np.array([self.tasks[row["tasks"][0]] for row in self.episodes], dtype=np.int64), lengths),
+        }
+        for name, values in rebuilt.items():
+            if name in running:
+                running[name].bin(values.astype(np.float64).reshape(-1, 1))
+        return running
+
+
+def assemble(
+    out: Path,
+    staging: Staging,
+    ordered_keys: list[str],
+    spec: DatasetSpec,
+    manifest: dict[str, Any],
+    episode_fields: list[str],
+) -> dict[str, Any]:
+    """Build the final dataset from fully staged episodes, in `ordered_keys` order, in one go.
+
+    Returns the totals it wrote. Rejected episodes are skipped; their sidecars feed the manifest.
+    """
+    assembler = Assembler(out, staging, spec, episode_fields)
+    for key in ordered_keys:
+        assembler.add(key)
+    return assembler.finish(manifest)
+
+
+def _dims(f: pa.Field) -> int:
+    return int(np.prod(feature_shape(f.type) or (1,)))
 
 
 def column_values(col: pa.ChunkedArray | pa.Array) -> np.ndarray:
@@ -369,33 +445,6 @@ def column_values(col: pa.ChunkedArray | pa.Array) -> np.ndarray:
     if pa.types.is_boolean(leaf_type(arr.type)):
         flat = flat.cast(pa.int8())
     return flat.to_numpy(zero_copy_only=False).astype(np.float64).reshape((len(arr), *shape))
-
-
-def _value_ranges(staging: Staging, ok_keys: list[str], numeric: list[pa.Field]) -> dict[str, RunningStats]:
-    """Pass 1: the range of every numeric feature over the staged episodes, which bounds the
-    quantile histograms of pass 2. The index columns are not staged: their ranges follow from
-    the sidecars (lengths, tasks)."""
-    lo: dict[str, np.ndarray] = {}
-    hi: dict[str, np.ndarray] = {}
-    staged = [f for f in numeric if f.name not in INDEX_COLUMNS]
-    frames, tasks = 0, set()
-    for k in ok_keys:
-        sidecar = staging.sidecar(k)
-        frames += sidecar["length"]
-        tasks.add(sidecar["task"])
-        table = staging.table(k).select([f.name for f in staged])
-        for f in staged:
-            v = column_values(table.column(f.name)).reshape(len(table), -1)
-            lo[f.name] = v.min(axis=0) if f.name not in lo else np.minimum(lo[f.name], v.min(axis=0))
-            hi[f.name] = v.max(axis=0) if f.name not in hi else np.maximum(hi[f.name], v.max(axis=0))
-    top = {"episode_index": len(ok_keys) - 1, "index": frames - 1, "task_index": len(tasks) - 1}
-    for name, value in top.items():
-        lo[name], hi[name] = np.zeros(1), np.full(1, float(max(value, 0)))
-    out = {}
-    for f in numeric:
-        dims = int(np.prod(feature_shape(f.type) or (1,)))
-        out[f.name] = RunningStats(lo.get(f.name, np.zeros(dims)), hi.get(f.name, np.zeros(dims)))
-    return out
 
 
 def _write_tasks(path: Path, tasks: dict[str, int]) -> None:

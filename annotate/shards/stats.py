@@ -6,7 +6,8 @@ ImageNet statistics, writes into stats[<camera>], so a camera without an entry s
 
 min / max / mean / std / count are exact; quantiles (q01 ... q99, which the HyT action tokenizer
 bins between) come from a fine fixed-range histogram per dimension, so memory stays flat in the
-number of episodes. The range is known before the pass (a first pass over the staged episodes).
+number of episodes. The range is the exact min / max, so the writer bins once it has seen every
+episode (`RunningStats.bounded`, then `bin`).
 Cameras follow LeRobot: per channel, values in [0, 1], shape (3, 1, 1), over an evenly spaced
 sample of each episode's frames (LeRobot's sample size); their quantiles are exact, from a
 256-bin histogram of the 8-bit pixel values.
@@ -172,12 +173,25 @@ class RunningStats:
         self.total_sq += np.square(v).sum(axis=0)
         self.vmin = np.minimum(self.vmin, v.min(axis=0))
         self.vmax = np.maximum(self.vmax, v.max(axis=0))
-        if self.lo is None:
-            return
+        if self.lo is not None:
+            self.bin(v)
+
+    def bin(self, values: np.ndarray) -> None:
+        """Count (T, D) values into the quantile histogram only (the moments are kept apart, so the
+        writer can bin after the range is known). Integer counts: any grouping of the values into
+        calls gives the same histogram."""
+        v = np.asarray(values, dtype=np.float64).reshape(len(values), -1)
         span = np.where(self.hi > self.lo, self.hi - self.lo, 1.0)
         idx = np.clip(((v - self.lo) / span * HIST_BINS).astype(np.int64), 0, HIST_BINS - 1)
-        for dim in range(v.shape[1]):
-            self.hist[dim] += np.bincount(idx[:, dim], minlength=HIST_BINS)
+        idx += np.arange(v.shape[1], dtype=np.int64) * HIST_BINS  # one bincount for every dimension
+        self.hist += np.bincount(idx.ravel(), minlength=v.shape[1] * HIST_BINS).reshape(v.shape[1], HIST_BINS)
+
+    def bounded(self, lo: np.ndarray, hi: np.ndarray) -> RunningStats:
+        """These moments with a histogram bounded by `lo` / `hi`, still empty (fill it with `bin`)."""
+        out = RunningStats(lo, hi)
+        out.n, out.total, out.total_sq = self.n, self.total.copy(), self.total_sq.copy()
+        out.vmin, out.vmax = self.vmin.copy(), self.vmax.copy()
+        return out
 
     def quantile(self, q: float) -> np.ndarray:
         out = np.empty(self.lo.shape[0])
