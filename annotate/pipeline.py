@@ -30,7 +30,7 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 from annotate import __version__
-from annotate.shards.dataset import BUILDING, STAGING, Assembler, DatasetSpec, Staging, episode_table, read_manifest
+from annotate.shards.dataset import BUILDING, STAGING, Assembler, DatasetSpec, Staging, column_stats, episode_table, read_manifest
 from annotate.episode import EpisodeError, EpisodeRef
 from annotate.shards.schema import frame_schema
 from annotate.shards.stats import episode_stats, image_stats_record
@@ -156,10 +156,12 @@ def _work(ref: EpisodeRef, spec: SourceSpec, schema: pa.Schema, out: Path) -> di
     cameras = {f.name: image_stats_record(table.column(f.name).combine_chunks().field("bytes").to_pylist())
                for f in schema if f.type == IMAGE_TYPE}
     sidecar = {"key": ref.key, "signature": ref.signature, "task": ep.task, "length": ep.length,
-               "stats": stats, "episode": ep.episode, "seconds": round(time.perf_counter() - start, 4),
+               "stats": stats, "episode": ep.episode, "column_stats": column_stats(table),
                **({"image_stats": cameras} if cameras else {})}
+    sidecar["seconds"] = round(time.perf_counter() - start, 4)
     staging.write_ok(ref.key, table, sidecar)
-    return sidecar | {"status": "ok"}
+    # the driver keeps only the summary: the statistics stay on disk for the writer, not pickled back
+    return _summary_of(sidecar) | {"status": "ok", "seconds": sidecar["seconds"]}
 
 
 def _reject(staging: Staging, ref: EpisodeRef, file: str, reason: str, transient: bool = False) -> dict[str, Any]:
@@ -450,7 +452,8 @@ def _summary_of(sidecar: dict[str, Any]) -> dict[str, Any]:
     memory stays flat in the number of episodes."""
     keep = ("key", "status", "length", "file", "reason", "signature")
     out = {k: sidecar[k] for k in keep if k in sidecar}
-    out["source_fingerprint"] = sidecar.get("episode", {}).get("source_fingerprint")
+    out["source_fingerprint"] = (sidecar["source_fingerprint"] if "source_fingerprint" in sidecar
+                                 else sidecar.get("episode", {}).get("source_fingerprint"))
     return out
 
 

@@ -54,6 +54,8 @@ INDEX_COLUMNS = ("episode_index", "index", "task_index")
 # group's metadata in memory until the file closes, so this bounds the writer's memory when
 # episodes are small (labels only) and the size limit alone would put thousands in one file.
 MAX_EPISODES_PER_FILE = 500
+# Episodes whose numeric columns `Assembler.finish` bins in one go (memory: their numeric columns only).
+HISTOGRAM_BATCH = 64
 
 
 def sha256_file(path: Path) -> str:
@@ -340,10 +342,12 @@ class Assembler:
             "meta/episodes/chunk_index": 0,
             "meta/episodes/file_index": 0,
         }
+        staged_stats = sidecar.get("column_stats") or {}
         for f in self.numeric:
             values = column_values(table.column(f.name))
             self.moments[f.name].add(values.reshape(n, -1))
-            for stat, v in episode_stats(values, feature_shape(f.type)).items():
+            ep_stats = staged_stats.get(f.name) or episode_stats(values, feature_shape(f.type))
+            for stat, v in ep_stats.items():
                 row[f"stats/{f.name}/{stat}"] = v
         for name in self.cameras:
             ep_images = staged_image_stats(sidecar, name) or image_episode_stats(
@@ -397,10 +401,10 @@ class Assembler:
             lo, hi = (np.zeros(1), np.maximum(m.vmax, 0.0)) if f.name in INDEX_COLUMNS else (m.vmin, m.vmax)
             running[f.name] = m.bounded(lo, hi)
         staged = [f.name for f in self.numeric if f.name not in INDEX_COLUMNS]
-        for key in self.keys:
-            table = self.staging.table(key).select(staged)
+        for start in range(0, len(self.keys), HISTOGRAM_BATCH):
+            tables = [self.staging.table(k).select(staged) for k in self.keys[start:start + HISTOGRAM_BATCH]]
             for name in staged:
-                running[name].bin(column_values(table.column(name)).reshape(len(table), -1))
+                running[name].bin(np.concatenate([column_values(t.column(name)).reshape(len(t), -1) for t in tables]))
         lengths = np.array([row["length"] for row in self.episodes], dtype=np.int64)
         rebuilt = {
             "episode_index": np.repeat(np.arange(len(lengths), dtype=np.int64), lengths),
@@ -411,6 +415,15 @@ class Assembler:
             if name in running:
                 running[name].bin(values.astype(np.float64).reshape(-1, 1))
         return running
+
+
+def column_stats(table: pa.Table) -> dict[str, dict[str, list]]:
+    """An episode's statistics per numeric column (the stats/<column>/... fields of its episodes
+    row), as its worker stages them in the sidecar: the quantiles cost the writer more than the
+    rest of an episode, and computed from the staged table they are the same floats (the index
+    columns, which only the writer knows, it still does itself)."""
+    return {f.name: episode_stats(column_values(table.column(f.name)), feature_shape(f.type))
+            for f in table.schema if is_numeric(f.type) and f.name not in INDEX_COLUMNS}
 
 
 def assemble(
