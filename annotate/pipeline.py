@@ -38,7 +38,7 @@ from annotate.shards.schema import IMAGE_TYPE
 from annotate.progress import StepsBar, listening, rate_text
 from annotate.sources.base import SourceSpec, Stage  # noqa: F401  (SourceSpec re-exported: older imports)
 from annotate.subset import composition
-from annotate.executors import Executor, WorkerDied, chunk_size, make_executor, map_unordered
+from annotate.executors import Executor, WorkerDied, chunk_for, make_executor, map_unordered
 from annotate.executors.local import DEFAULT_MAX_WORKER_MB, out_of_memory_reason
 
 EXIT_OK, EXIT_USAGE, EXIT_REJECTS = 0, 2, 3
@@ -238,8 +238,9 @@ def run(
     stages: Sequence[Stage] = (),
     executor: Executor | None = None,
 ) -> RunSummary:
-    """Annotate `selected` into `out`. `executor` (not yet opened; run opens and closes it) says
-    where episodes and stages run; left out, a local pool of `workers` processes. Same bytes."""
+    """Annotate `selected` into `out`. `executor` says where episodes and stages run; left out, a
+    local pool of `workers` processes. Same bytes. Not opened yet, run opens and closes it; opened
+    already (a command that started it before listing), run uses it and leaves it open."""
     start = time.perf_counter()
     console = console or Console(stderr=True)
     if out.exists() and not out.is_dir():
@@ -250,9 +251,9 @@ def run(
     if executor is None:
         executor = make_executor("local", workers, max_worker_mb=max_worker_mb, preload=[spec.annotate.__module__])
     try:
-        t0 = time.perf_counter()
-        with executor:  # opened first: an executor that cannot start is a usage error, nothing written
-            startup_s = time.perf_counter() - t0
+        # opened first: an executor that cannot start is a usage error, nothing written
+        with nullcontext(executor) if executor.is_open else executor:
+            startup_s = executor.open_s
             return _run_locked(spec, selected, out, keys, start, console, workers=workers, listed=listed,
                                listing_rejects=listing_rejects, selection=selection, input_path=input_path,
                                command=command, file_mb=file_mb, max_worker_mb=max_worker_mb, overwrite=overwrite,
@@ -298,7 +299,9 @@ def _run_locked(spec: SourceSpec, selected: list[EpisodeRef], out: Path, keys: l
             else:
                 pending.append(ref)
         resumed = len(sidecars)
-        timings: dict[str, float] = {"startup_s": round(startup_s, 3)}
+        t0 = time.perf_counter()
+        executor.ready()  # the workers' start-up, begun when it opened, overlapped the listing and this scan
+        timings: dict[str, float] = {"startup_s": round(startup_s + time.perf_counter() - t0, 3)}
         t0 = time.perf_counter()
         _run_stages(executor, stages, pending, console, progress)
         timings["stages_s"] = round(time.perf_counter() - t0, 3)
@@ -395,7 +398,7 @@ def _map(ex: Executor, wc: WorkContext, pending: list[EpisodeRef], sidecars: dic
             wc = replace(wc, progress_dir=str(progress_dir) if show else None)
             ctx = ex.context(wc)
             try:
-                chunk = chunk_size(len(pending), ex.workers)
+                chunk = chunk_for(ex, len(pending))
                 for i, result in map_unordered(ex, _work_in, pending, ctx, chunk=chunk, window=getattr(ex, "window", None)):
                     if isinstance(result, WorkerDied):
                         ref = pending[i]

@@ -2,16 +2,18 @@
 
 120 kinematic ClevrSkills episodes (~12.7k frames, 256 px video), each configuration run as a
 fresh `annotate clevrskills` child process, `--repeats` times; the table shows medians. Columns:
-  wall       the child's wall clock (Python start-up, listing, executor start, map, assembly)
-  startup    opening the executor (pool creation; for Ray, ray.init: its own row in the story)
-  map        annotating and staging every episode on the executor
-  assemble   writing the shards from the staged episodes (serial, in the driver)
-  speed-up   local 1 worker's (map + assemble) over this row's
+  wall       the child's wall clock (Python start-up, listing, executor start, map, finish)
+  startup    opening the executor and its workers' warm-up imports (ray.init for Ray), overlapping
+             the listing: reported apart, not in the speed-up
+  map        annotating and staging every episode; the driver writes the shards meanwhile, in order
+  write      the part of map the driver spent appending episodes to the shards
+  finish     what is left after the map, serial in the driver: histograms, meta files, the manifest
+  speed-up   local 1 worker's (map + finish) over this row's
   eff        worker seconds / (workers x map): how busy the slots were
-The machine is shared: the load average before each configuration is printed with it, and the
-figures are only comparable within one run of this script. Ray overhead per episode =
-(ray w1 map - local w1 map) / episodes.
-Run: .venv/bin/python benchmarks/bench_executors.py [--repeats 3] [--episodes 120]
+The machine is shared: the mean load average before each configuration's runs is printed with it, and the
+figures are only comparable within one run of this script (ratios are printed from the same run).
+Ray overhead per episode = (ray w1 map - local w1 map) / episodes.
+Run: .venv/bin/python benchmarks/bench_executors.py [--repeats 3] [--episodes 120] [--quick]
 """
 
 from __future__ import annotations
@@ -34,12 +36,12 @@ from bench_clevrskills import make_input, table  # noqa: E402
 
 CHILD = (
     "import sys, time\n"
-    "import annotate.pipeline as p\n"
-    "orig = p.assemble\n"
+    "import annotate.shards.dataset as d\n"
+    "orig = d.Assembler.finish\n"
     "def timed(*a, **k):\n"
     "    t = time.perf_counter(); r = orig(*a, **k)\n"
-    "    print('ASSEMBLE_S', time.perf_counter() - t, file=sys.stderr); return r\n"
-    "p.assemble = timed\n"
+    "    print('FINISH_S', time.perf_counter() - t, file=sys.stderr); return r\n"
+    "d.Assembler.finish = timed\n"
     "from cli import main\n"
     "sys.argv = ['annotate'] + sys.argv[1:]\n"
     "try:\n    main()\nexcept SystemExit as e:\n    sys.exit(e.code)\n"
@@ -59,9 +61,9 @@ def run_once(src: Path, out: Path, executor: str, workers: int, images: str) -> 
     if res.returncode != 0:
         raise SystemExit(f"{executor} w{workers} failed:\n{res.stderr[-3000:]}")
     run = json.loads((out / "meta" / "manifest.json").read_text())["run"]
-    assemble = float([ln for ln in res.stderr.splitlines() if ln.startswith("ASSEMBLE_S")][-1].split()[1])
-    return {"wall": wall, "startup": run["startup_s"], "map": run["map_s"], "assemble": assemble,
-            "worker_s": run["worker_seconds"]}
+    finish = float([ln for ln in res.stderr.splitlines() if ln.startswith("FINISH_S")][-1].split()[1])
+    return {"wall": wall, "startup": run["startup_s"], "map": run["map_s"], "write": run["write_s"],
+            "finish": finish, "worker_s": run["worker_seconds"]}
 
 
 def main() -> None:
@@ -70,7 +72,10 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=120)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--images", choices=["jpeg", "none", "both"], default="both")
+    ap.add_argument("--quick", action="store_true", help="40 episodes, one repeat (~1 min): a check, not the README table")
     args = ap.parse_args()
+    if args.quick:
+        args.episodes, args.repeats = 40, 1
     args.cache.mkdir(parents=True, exist_ok=True)
     src = make_input(args.cache, args.episodes, video=True)
     frames = sum(json.loads(p.read_text()).get("elapsed_steps", 0) for p in src.rglob("ep_info.json"))
@@ -79,24 +84,32 @@ def main() -> None:
     out = Path(tempfile.mkdtemp(prefix="hyt-bench-exec-"))
     for images in (["jpeg", "none"] if args.images == "both" else [args.images]):
         rows, med = [], {}
+        # Round-robin (every configuration once per repeat), so that a load change on this shared
+        # machine falls on all of them alike.
+        all_runs: dict[tuple[str, int], list[dict[str, float]]] = {c: [] for c in CONFIGS}
+        loads: dict[tuple[str, int], list[float]] = {c: [] for c in CONFIGS}
+        for _ in range(args.repeats):
+            for executor, workers in CONFIGS:
+                loads[(executor, workers)].append(os.getloadavg()[0])
+                all_runs[(executor, workers)].append(run_once(src, out / "o", executor, workers, images))
         for executor, workers in CONFIGS:
-            load = os.getloadavg()[0]
-            runs = [run_once(src, out / "o", executor, workers, images) for _ in range(args.repeats)]
+            runs, load = all_runs[(executor, workers)], statistics.mean(loads[(executor, workers)])
             m = {k: statistics.median(r[k] for r in runs) for k in runs[0]}
             med[(executor, workers)] = m
             base = med[("local", 1)]
-            work = m["map"] + m["assemble"]
+            work = m["map"] + m["finish"]
             rows.append([f"{executor} w{workers}", f"{load:.2f}", f"{m['wall']:.2f}", f"{m['startup']:.2f}",
-                         f"{m['map']:.2f}", f"{m['assemble']:.2f}", f"{(base['map'] + base['assemble']) / work:.2f}x",
-                         f"{m['worker_s'] / (workers * m['map']):.2f}",
-                         " ".join(f"{r['map'] + r['assemble']:.2f}" for r in runs)])
-        table(f"--images {images}: seconds (median of {args.repeats})",
-              ["config", "load", "wall", "startup", "map", "assemble", "speed-up", "eff", "map+assemble each"], rows)
+                         f"{m['map']:.2f}", f"{m['write']:.2f}", f"{m['finish']:.2f}",
+                         f"{(base['map'] + base['finish']) / work:.2f}x", f"{m['worker_s'] / (workers * m['map']):.2f}",
+                         " ".join(f"{r['map'] + r['finish']:.2f}" for r in runs)])
+        table(f"--images {images}: seconds (median of {args.repeats}; load average {os.getloadavg()[0]:.2f} at the end)",
+              ["config", "load", "wall", "startup", "map", "write", "finish", "speed-up", "eff", "map+finish each"], rows)
         over = (med[("ray", 1)]["map"] - med[("local", 1)]["map"]) / args.episodes
-        r2 = med[("ray", 2)]["map"] + med[("ray", 2)]["assemble"]
-        l2 = med[("local", 2)]["map"] + med[("local", 2)]["assemble"]
-        print(f"Ray overhead per episode (ray w1 map - local w1 map) / N: {over * 1000:+.1f} ms; "
-              f"ray w2 / local w2 (map + assemble): {r2 / l2:.2f}; ray.init: {med[('ray', 2)]['startup']:.2f} s")
+        work = {c: med[c]["map"] + med[c]["finish"] for c in med}
+        print(f"local w2 / w1 speed-up (map + finish): {work[('local', 1)] / work[('local', 2)]:.2f}x; "
+              f"ray w2 / local w2 time: {work[('ray', 2)] / work[('local', 2)]:.2f}; "
+              f"Ray overhead per episode (ray w1 map - local w1 map) / N: {over * 1000:+.1f} ms; "
+              f"ray startup: {med[('ray', 2)]['startup']:.2f} s")
     shutil.rmtree(out, ignore_errors=True)
 
 

@@ -157,16 +157,17 @@ def run_or_fail(spec: SourceSpec, selected: list[EpisodeRef], *, refs: list[Epis
                 listing_rejects: list[dict[str, str]], input_path: Path, out_path: Path, demos: int | None,
                 seed: int, workers: int, file_mb: float, overwrite: bool, quiet: bool,
                 max_worker_mb: int, stages: tuple[Stage, ...] = (), executor: ExecutorKind | str = "local",
-                ray_address: str | None = None, max_retries: int = 1) -> RunSummary:
-    """Run the pipeline for a source command, print the summary, and return it (usage errors exit 2)."""
+                ray_address: str | None = None, max_retries: int = 1, opened: Any = None) -> RunSummary:
+    """Run the pipeline for a source command, print the summary, and return it (usage errors exit 2).
+    `opened`: an executor the command already opened (before listing), used instead of a new one."""
     from annotate.executors.base import ExecutorUnavailable
     from annotate.pipeline import Interrupted, OutputError, UsageError, print_summary, run
 
     check_run_options(workers, file_mb)
     if max_worker_mb and max_worker_mb < MIN_WORKER_MB:
         fail(f"--max-worker-mb {max_worker_mb} is too small for a worker to start; give at least {MIN_WORKER_MB}, or 0 for no limit")
-    ex = open_executor(executor, workers, ray_address, max_retries, max_worker_mb or None,
-                       preload=(spec.annotate.__module__,))
+    ex = opened or open_executor(executor, workers, ray_address, max_retries, max_worker_mb or None,
+                                 preload=(spec.annotate.__module__,))
     try:
         summary = run(
             spec, selected, out_path, workers=workers, listed=len(refs) + len(listing_rejects),
@@ -199,12 +200,39 @@ def annotate_command(name: str, *, input_path: Path, out_path: Path, settings: d
     the source's stages and the run -> the summary. `settings` are the source's own options, as its
     `make_options` reads them; `on_options` prints source notes once the options are known.
     Usage errors exit 2 with what to do; returns the summary (its exit_code: 0, or 3 with rejects)."""
+    from annotate.executors.base import ExecutorUnavailable
     from annotate.sources import get_source
 
     check_run_options(workers, file_mb, demos)
     check_executor(executor, ray_address, max_retries)
+    if max_worker_mb and max_worker_mb < MIN_WORKER_MB:
+        fail(f"--max-worker-mb {max_worker_mb} is too small for a worker to start; give at least {MIN_WORKER_MB}, or 0 for no limit")
     try:
         source = get_source(name)
+    except (ValueError, ImportError) as exc:
+        fail(str(exc))
+        raise  # unreachable: fail() exits
+    # Started before listing: a cluster that cannot be reached fails before a long listing, and the
+    # workers start and import while the input is listed.
+    ex = open_executor(executor, workers, ray_address, max_retries, max_worker_mb or None,
+                       preload=(type(source).__module__,))
+    try:
+        with ex:
+            return _annotate_listed(source, ex, input_path=input_path, out_path=out_path, settings=settings,
+                                    demos=demos, seed=seed, workers=workers, file_mb=file_mb, overwrite=overwrite,
+                                    quiet=quiet, max_worker_mb=max_worker_mb, executor=executor,
+                                    ray_address=ray_address, max_retries=max_retries, on_options=on_options)
+    except ExecutorUnavailable as exc:  # from opening it (run_or_fail reports the run's own)
+        fail(str(exc))
+        raise
+
+
+def _annotate_listed(source: Any, ex: Any, *, input_path: Path, out_path: Path, settings: dict[str, Any],
+                     demos: int | None, seed: int, workers: int, file_mb: float, overwrite: bool, quiet: bool,
+                     max_worker_mb: int, executor: ExecutorKind | str, ray_address: str | None, max_retries: int,
+                     on_options: Callable[[Any, Listing], None] | None) -> RunSummary:
+    """annotate_command's body once the executor is open."""
+    try:
         with listing_interruptible(input_path):
             listing = source.list_episodes(input_path, settings)
     except (ValueError, FileNotFoundError, ImportError) as exc:
@@ -225,7 +253,7 @@ def annotate_command(name: str, *, input_path: Path, out_path: Path, settings: d
                           input_path=input_path, out_path=out_path, demos=demos, seed=seed, workers=workers,
                           file_mb=file_mb, overwrite=overwrite, quiet=quiet, max_worker_mb=max_worker_mb,
                           stages=tuple(source.stages(options)), executor=executor, ray_address=ray_address,
-                          max_retries=max_retries)
+                          max_retries=max_retries, opened=ex)
     return summary
 
 

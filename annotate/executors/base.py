@@ -55,6 +55,13 @@ Handle = Any
 class Executor(Protocol):
     kind: str  # "local" | "ray"
     workers: int  # parallel slots (on a cluster: its CPUs)
+    is_open: bool  # between __enter__ and __exit__ (a command may open it before listing)
+    open_s: float  # seconds __enter__ took (ray.init; the run record's startup_s, with `ready`)
+
+    def ready(self) -> None:
+        """Block until every worker has started and run its warm-up (`warm`), which __enter__
+        only submits: the workers start while the driver lists and scans."""
+        ...
 
     def __enter__(self) -> "Executor": ...
 
@@ -73,10 +80,30 @@ class Executor(Protocol):
         ...
 
 
-def chunk_size(n: int, workers: int) -> int:
-    """Items per task: one while there are few, up to 8 when there are many per worker (keeps 16
-    chunks per worker, so the last ones still balance)."""
-    return max(1, min(8, n // (max(1, workers) * 16)))
+def chunk_size(n: int, workers: int, per_worker: int = 16, most: int = 8) -> int:
+    """Items per task: one while there are few, up to `most` when there are many per worker (keeps
+    `per_worker` chunks per worker, so the last ones still balance). An executor whose tasks cost
+    more to start (Ray) asks for fewer, larger ones through its own `chunk_size(n)`."""
+    return max(1, min(most, n // (max(1, workers) * per_worker)))
+
+
+def chunk_for(ex: Executor, n: int) -> int:
+    """The chunk size executor `ex` wants for a map of `n` items."""
+    pick = getattr(ex, "chunk_size", None)
+    return pick(n) if pick is not None else chunk_size(n, ex.workers)
+
+
+def warm(modules: Sequence[str], ctx: Any = None) -> int:
+    """A worker's first task, run while the driver still lists and scans: import what every unit
+    of work needs (pyarrow, av, the source), so that the map's first episodes do not pay for it.
+    It holds its slot a moment, so that each of the warm-up tasks lands on a worker of its own."""
+    import importlib
+    import time
+
+    for name in modules:
+        importlib.import_module(name)
+    time.sleep(0.2)
+    return os.getpid()
 
 
 def map_unordered(ex: Executor, fn: Callable[[Any, Any], Any], items: Sequence[Any], ctx: Context, *,
@@ -131,7 +158,8 @@ def make_executor(kind: str, workers: int, *, ray_address: str | None = None,
     if kind == "ray":
         from annotate.executors.ray import RayExecutor
 
-        return RayExecutor(workers, address=ray_address, max_retries=max_retries, max_worker_mb=max_worker_mb)
+        return RayExecutor(workers, address=ray_address, max_retries=max_retries, max_worker_mb=max_worker_mb,
+                           preload=preload)
     if kind != "local":
         raise ValueError(f"unknown executor {kind!r}; choose one of {', '.join(KINDS)}")
     from annotate.executors.local import InlineExecutor, LocalExecutor

@@ -20,14 +20,15 @@ import os
 import pickle
 import resource
 import signal
+import time
 import uuid
 from collections.abc import Callable, Collection, Sequence
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures import ALL_COMPLETED, FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any
 
 from annotate import interrupt
-from annotate.executors.base import Context, WorkerDied, _call, death_reason
+from annotate.executors.base import Context, WorkerDied, _call, death_reason, warm
 
 # LIBERO workers (MuJoCo + Mesa) reach 4.4 GB of heap and anonymous mappings, mostly reserved, not
 # touched; below about that, GL context creation fails with GL_OUT_OF_MEMORY. 16 GiB leaves room for
@@ -93,11 +94,17 @@ class InlineExecutor:
     kind = "local"
     workers = 1
     window = 1
+    is_open = False
+    open_s = 0.0
 
     def __enter__(self) -> "InlineExecutor":
+        self.is_open = True
         return self
 
     def __exit__(self, *exc: object) -> None:
+        self.is_open = False
+
+    def ready(self) -> None:
         return None
 
     def context(self, value: Any) -> Context:
@@ -133,8 +140,12 @@ class LocalExecutor:
         self.max_mb = max_worker_mb
         self.threads = max(1, cpus() // workers)
         self._mp = mp.get_context("forkserver")
-        self._mp.set_forkserver_preload([*PRELOAD, *preload])
+        self.preload = [*PRELOAD, *preload]
+        self._mp.set_forkserver_preload(self.preload)
         self._pool: ProcessPoolExecutor | None = None
+        self._warmups: list[Future[Any]] = []
+        self.is_open = False
+        self.open_s = 0.0
         self._jobs: dict[Future[Any], tuple[Callable[[Any, Any], Any], Sequence[Any], Context]] = {}
 
     def _start(self) -> None:
@@ -142,11 +153,30 @@ class LocalExecutor:
                                          initargs=(self.threads, self.max_mb))
 
     def __enter__(self) -> "LocalExecutor":
+        t0 = time.perf_counter()
         self._start()
+        assert self._pool is not None
+        # One warm-up per worker: the forkserver starts and forks them now, not on the first episode.
+        self._warmups = [self._pool.submit(warm, self.preload) for _ in range(self.workers)]
+        self.is_open = True
+        self.open_s = time.perf_counter() - t0
         return self
+
+    def ready(self) -> None:
+        if not self._warmups:
+            return
+        wait(self._warmups, return_when=ALL_COMPLETED)
+        broken = any(isinstance(f.exception(), BrokenProcessPool) for f in self._warmups)
+        self._warmups = []
+        if broken:  # a worker died starting: start the pool again, the map's deaths are handled there
+            assert self._pool is not None
+            self._pool.shutdown(wait=True)
+            self._start()
 
     def __exit__(self, *exc: object) -> None:
         # Ctrl-C or a full disk: let running items finish staging, start no more.
+        self.is_open = False
+        self._warmups = []
         if self._pool is not None:
             self._pool.shutdown(wait=True, cancel_futures=exc[0] is not None)
             self._pool = None

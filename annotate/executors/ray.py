@@ -11,12 +11,13 @@ Ray reuses worker processes, so per-process caches (LIBERO scenes, the generate 
 from __future__ import annotations
 
 import os
+import pickle
 import uuid
 from collections.abc import Callable, Collection, Sequence
 from pathlib import Path
 from typing import Any
 
-from annotate.executors.base import Context, ExecutorUnavailable, WorkerDied, _call, death_reason
+from annotate.executors.base import Context, ExecutorUnavailable, WorkerDied, _call, chunk_size, death_reason, warm
 
 _LIMITED = False  # this Ray worker process's memory limit is set
 
@@ -38,26 +39,48 @@ class RayExecutor:
 
     kind = "ray"
 
-    def __init__(self, workers: int, *, address: str | None, max_retries: int, max_worker_mb: int | None) -> None:
+    def __init__(self, workers: int, *, address: str | None, max_retries: int, max_worker_mb: int | None,
+                 preload: Sequence[str] = ()) -> None:
+        from annotate.executors.local import PRELOAD
+
         self.workers = workers
         self.window = 2 * workers
         self.address = address
         self.max_retries = max_retries
         self.max_mb = max_worker_mb
+        self.preload = [*PRELOAD, *preload]
         self._remote: Any = None
+        self._warmups: list[Any] = []
+        self.is_open = False
+        self.open_s = 0.0
+
+    def chunk_size(self, n: int) -> int:
+        """Fewer, larger tasks than the local pool: a Ray task costs ~3 ms to schedule and return
+        here (benchmarks/bench_task_overhead.py), a pool task a third of that; 6 per worker still
+        balance the tail."""
+        return chunk_size(n, self.workers, per_worker=6, most=32)
 
     def __enter__(self) -> "RayExecutor":
         try:
             import ray
         except ImportError:
             raise ExecutorUnavailable('--executor ray needs Ray: pip install "hyt-annotate[ray]"') from None
+        import time
+
         import annotate
+
+        t0 = time.perf_counter()
 
         os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
         # Ray workers are other interpreters: forward what decides their behaviour, nothing else.
+        from annotate.executors.local import cpus
+
         root = str(Path(annotate.__file__).resolve().parents[1])
         env = {k: v for k, v in os.environ.items() if k.startswith("HYT_")}
-        env |= {"OMP_NUM_THREADS": "1", "HYT_WORKER_THREADS": "1", "HYT_MAX_WORKER_MB": str(self.max_mb or 0),
+        # FFmpeg threads: an embedded Ray shares this machine's cores as the local pool does; on a
+        # cluster each task holds one CPU of a node this driver cannot see.
+        threads = max(1, cpus() // self.workers) if self.address is None else 1
+        env |= {"OMP_NUM_THREADS": "1", "HYT_WORKER_THREADS": str(threads), "HYT_MAX_WORKER_MB": str(self.max_mb or 0),
                 "PYTHONPATH": os.pathsep.join(filter(None, [root, os.environ.get("PYTHONPATH")]))}
         common = dict(log_to_driver=False, runtime_env={"env_vars": env}, configure_logging=False)
         if self.address is None:
@@ -73,11 +96,31 @@ class RayExecutor:
             self.workers = max(1, int(ray.cluster_resources().get("CPU", 1)))
             self.window = 2 * self.workers
         self._remote = ray.remote(num_cpus=1, max_retries=self.max_retries, retry_exceptions=False)(_ray_call)
+        # One warm-up per CPU: Ray's workers import pyarrow, av and the source now, while the
+        # driver lists, instead of on their first episodes (1-2 s each on a busy 2-core machine).
+        ctx = Context(uuid.uuid4().hex, pickle.dumps(None))
+        self._warmups = [self.submit(warm, [self.preload], ctx) for _ in range(self.workers)]
+        self.is_open = True
+        self.open_s = time.perf_counter() - t0
         return self
+
+    def ready(self) -> None:
+        import ray
+
+        if self._warmups:
+            ray.wait(self._warmups, num_returns=len(self._warmups))
+            for ref in self._warmups:
+                try:
+                    ray.get(ref)
+                except Exception:  # a worker that died warming up: the map's retries deal with it
+                    pass
+            self._warmups = []
 
     def __exit__(self, *exc: object) -> None:
         import ray
 
+        self.is_open = False
+        self._warmups = []
         ray.shutdown()  # an embedded Ray stops; on a cluster the driver only disconnects
 
     def context(self, value: Any) -> Context:
