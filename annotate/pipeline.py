@@ -239,8 +239,9 @@ def run(
     executor: Executor | None = None,
 ) -> RunSummary:
     """Annotate `selected` into `out`. `executor` says where episodes and stages run; left out, a
-    local pool of `workers` processes. Same bytes. Not opened yet, run opens and closes it; opened
-    already (a command that started it before listing), run uses it and leaves it open."""
+    local pool of `workers` processes. Same bytes. Run closes it at the end (opening it first unless
+    a command already did, before listing): on Ctrl-C the workers finish staging what they hold
+    before the run counts what is staged."""
     start = time.perf_counter()
     console = console or Console(stderr=True)
     if out.exists() and not out.is_dir():
@@ -252,7 +253,7 @@ def run(
         executor = make_executor("local", workers, max_worker_mb=max_worker_mb, preload=[spec.annotate.__module__])
     try:
         # opened first: an executor that cannot start is a usage error, nothing written
-        with nullcontext(executor) if executor.is_open else executor:
+        with _closing(executor) if executor.is_open else executor:
             startup_s = executor.open_s
             return _run_locked(spec, selected, out, keys, start, console, workers=workers, listed=listed,
                                listing_rejects=listing_rejects, selection=selection, input_path=input_path,
@@ -262,6 +263,17 @@ def run(
         raise Interrupted(out, _staged(out, keys), len(keys)) from None
     except OSError as exc:
         raise OutputError(out, exc, _staged(out, keys), len(keys)) from None
+
+
+@contextmanager
+def _closing(executor: Executor) -> Iterator[Executor]:
+    """An executor opened before the run, closed by it as `with executor:` would."""
+    try:
+        yield executor
+    except BaseException as exc:
+        executor.__exit__(type(exc), exc, exc.__traceback__)
+        raise
+    executor.__exit__(None, None, None)
 
 
 def _staged(out: Path, keys: list[str]) -> int:

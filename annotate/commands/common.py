@@ -217,7 +217,7 @@ def annotate_command(name: str, *, input_path: Path, out_path: Path, settings: d
     ex = open_executor(executor, workers, ray_address, max_retries, max_worker_mb or None,
                        preload=(type(source).__module__,))
     try:
-        with ex:
+        with ex:  # closed by the run when it gets that far, else here (closing twice is a no-op)
             return _annotate_listed(source, ex, input_path=input_path, out_path=out_path, settings=settings,
                                     demos=demos, seed=seed, workers=workers, file_mb=file_mb, overwrite=overwrite,
                                     quiet=quiet, max_worker_mb=max_worker_mb, executor=executor,

@@ -119,6 +119,8 @@ class RayExecutor:
     def __exit__(self, *exc: object) -> None:
         import ray
 
+        if not self.is_open:  # closed already (the run closes an executor its command opened)
+            return
         self.is_open = False
         self._warmups = []
         ray.shutdown()  # an embedded Ray stops; on a cluster the driver only disconnects
