@@ -2,7 +2,8 @@
 
 `annotate_episode(ref, options) -> AnnotatedEpisode | EpisodeError` is the unit of work; this
 module maps it over the selected episodes (inline for one worker, a process pool otherwise),
-stages each result, and hands the staged episodes to the writer in the selection's order. A
+stages each result, and hands the staged episodes to the writer in the selection's order, each
+as soon as every one before it is staged, so the shards are written while the map still runs. A
 rerun of the same command skips every episode whose staged result is still current, so a killed
 run resumes where it stopped and ends with the same shards as an uninterrupted one.
 """
@@ -15,7 +16,7 @@ import os
 import tempfile
 import time
 import traceback
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass, field, replace
 from datetime import datetime, timezone
@@ -28,7 +29,7 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 from annotate import __version__
-from annotate.shards.dataset import BUILDING, MANIFEST, STAGING, DatasetSpec, Staging, assemble, episode_table, read_manifest
+from annotate.shards.dataset import BUILDING, MANIFEST, STAGING, Assembler, DatasetSpec, Staging, column_stats, episode_table, read_manifest
 from annotate.shards.lock import LOCK, LockHeld, RunLock
 from annotate.shards.store import LocalStore, Store, open_store
 from annotate.episode import EpisodeError, EpisodeRef
@@ -38,7 +39,7 @@ from annotate.shards.schema import IMAGE_TYPE
 from annotate.progress import StepsBar, listening, rate_text
 from annotate.sources.base import SourceSpec, Stage  # noqa: F401  (SourceSpec re-exported: older imports)
 from annotate.subset import composition
-from annotate.executors import Executor, WorkerDied, chunk_size, make_executor, map_unordered
+from annotate.executors import Executor, WorkerDied, chunk_for, make_executor, map_unordered
 from annotate.executors.local import DEFAULT_MAX_WORKER_MB, out_of_memory_reason
 
 EXIT_OK, EXIT_USAGE, EXIT_REJECTS = 0, 2, 3
@@ -156,10 +157,12 @@ def _work(ref: EpisodeRef, spec: SourceSpec, schema: pa.Schema, out: Path | str)
     cameras = {f.name: image_stats_record(table.column(f.name).combine_chunks().field("bytes").to_pylist())
                for f in schema if f.type == IMAGE_TYPE}
     sidecar = {"key": ref.key, "signature": ref.signature, "task": ep.task, "length": ep.length,
-               "stats": stats, "episode": ep.episode, "seconds": round(time.perf_counter() - start, 4),
+               "stats": stats, "episode": ep.episode, "column_stats": column_stats(table),
                **({"image_stats": cameras} if cameras else {})}
+    sidecar["seconds"] = round(time.perf_counter() - start, 4)
     staging.write_ok(ref.key, table, sidecar)
-    return sidecar | {"status": "ok"}
+    # the driver keeps only the summary: the statistics stay on disk for the writer, not pickled back
+    return _summary_of(sidecar) | {"status": "ok", "seconds": sidecar["seconds"]}
 
 
 def _reject(staging: Staging, ref: EpisodeRef, file: str, reason: str, transient: bool = False) -> dict[str, Any]:
@@ -238,8 +241,10 @@ def run(
     stages: Sequence[Stage] = (),
     executor: Executor | None = None,
 ) -> RunSummary:
-    """Annotate `selected` into `out`. `executor` (not yet opened; run opens and closes it) says
-    where episodes and stages run; left out, a local pool of `workers` processes. Same bytes.
+    """Annotate `selected` into `out`. `executor` says where episodes and stages run; left out, a
+    local pool of `workers` processes. Same bytes. Run closes it at the end (opening it first unless
+    a command already did, before listing): on Ctrl-C the workers finish staging what they hold
+    before the run counts what is staged.
     `out`: a folder, or a filesystem URI (s3://bucket/prefix, gs://, file://; shards/store.py)."""
     start = time.perf_counter()
     console = console or Console(stderr=True)
@@ -252,9 +257,9 @@ def run(
         executor = make_executor("local", workers, max_worker_mb=max_worker_mb, preload=[spec.annotate.__module__])
     try:
         _check_empty_or_ours(store)  # on an object store the first request: a bad bucket or endpoint fails here
-        t0 = time.perf_counter()
-        with executor:  # opened first: an executor that cannot start is a usage error, nothing written
-            startup_s = time.perf_counter() - t0
+        # opened first: an executor that cannot start is a usage error, nothing written
+        with _closing(executor) if executor.is_open else executor:
+            startup_s = executor.open_s
             return _run_locked(spec, selected, store, keys, start, console, workers=workers, listed=listed,
                                listing_rejects=listing_rejects, selection=selection, input_path=input_path,
                                command=command, file_mb=file_mb, max_worker_mb=max_worker_mb, overwrite=overwrite,
@@ -289,6 +294,17 @@ def _check_empty_or_ours(store: Store) -> None:
 def _where(store: Store) -> Path | str:
     """The output as the user named it: a folder's Path, or the URI."""
     return store.local_root if isinstance(store, LocalStore) else store.location
+
+
+@contextmanager
+def _closing(executor: Executor) -> Iterator[Executor]:
+    """An executor opened before the run, closed by it as `with executor:` would."""
+    try:
+        yield executor
+    except BaseException as exc:
+        executor.__exit__(type(exc), exc, exc.__traceback__)
+        raise
+    executor.__exit__(None, None, None)
 
 
 def _staged(out: Path | str | Store, keys: list[str]) -> int:
@@ -327,14 +343,23 @@ def _run_locked(spec: SourceSpec, selected: list[EpisodeRef], out: Store, keys: 
             else:
                 pending.append(ref)
         resumed = len(sidecars)
-        timings: dict[str, float] = {"startup_s": round(startup_s, 3)}
+        t0 = time.perf_counter()
+        executor.ready()  # the workers' start-up, begun when it opened, overlapped the listing and this scan
+        timings: dict[str, float] = {"startup_s": round(startup_s + time.perf_counter() - t0, 3)}
         t0 = time.perf_counter()
         _run_stages(executor, stages, pending, console, progress)
         timings["stages_s"] = round(time.perf_counter() - t0, 3)
+        dataset_spec = DatasetSpec(spec.name, spec.fps, spec.robot_type, schema, spec.feature_names,
+                                   spec.image_size if spec.with_images else None, file_mb, spec.image_shapes)
+        writer = _InOrder(Assembler(out, staging, dataset_spec, spec.episode_fields, check=_lease_check(lock)),
+                          keys, sidecars)
         t0 = time.perf_counter()
+        writer.feed()  # a resumed run's staged prefix goes in before the first new episode
         worker_s = _map(executor, WorkContext(spec, schema, out.location), pending, sidecars, console, progress,
-                        total=len(selected), done=resumed)
+                        total=len(selected), done=resumed, on_result=writer.feed)
+        writer.feed()
         timings["map_s"] = round(time.perf_counter() - t0, 3)
+        timings["write_s"] = round(writer.seconds, 3)  # the part of map_s the driver spent writing shards
         timings["worker_seconds"] = round(worker_s, 3)
 
         for r in listing_rejects:
@@ -369,21 +394,47 @@ def _run_locked(spec: SourceSpec, selected: list[EpisodeRef], out: Store, keys: 
                     "elapsed_s": round(elapsed, 3),
                     "episodes_per_s": round(len(pending) / elapsed, 3) if elapsed > 0 else None},
         }
-        dataset_spec = DatasetSpec(spec.name, spec.fps, spec.robot_type, schema, spec.feature_names,
-                                   spec.image_size if spec.with_images else None, file_mb, spec.image_shapes)
-        try:
-            lock.check()
-        except LockHeld as exc:
-            raise UsageError(str(exc)) from None
-        assemble(out, staging, keys, dataset_spec, manifest, spec.episode_fields)
+        writer.assembler.finish(manifest)
         staging.remove()
     return RunSummary(_where(out), listed, len(selected), len(ok), len(rejects), frames, resumed,
                       time.perf_counter() - start, rejects)
 
 
+def _lease_check(lock: RunLock) -> Callable[[], None]:
+    """The check the writer runs before it publishes: a run whose lease another run took over
+    (it stalled past the lease's limit) stops with a usage error instead of writing."""
+    def check() -> None:
+        try:
+            lock.check()
+        except LockHeld as exc:
+            raise UsageError(str(exc)) from None
+    return check
+
+
+class _InOrder:
+    """Feeds the writer the longest prefix of the run's keys whose results are in (`sidecars`),
+    each key once, in order: the shards get the same episodes in the same order whatever order the
+    workers finish in."""
+
+    def __init__(self, assembler: Assembler, keys: list[str], sidecars: dict[str, dict[str, Any]]) -> None:
+        self.assembler, self.keys, self.sidecars = assembler, keys, sidecars
+        self.next = 0
+        self.seconds = 0.0
+
+    def feed(self) -> None:
+        t0 = time.perf_counter()
+        while self.next < len(self.keys) and self.keys[self.next] in self.sidecars:
+            if self.sidecars[self.keys[self.next]]["status"] == "ok":
+                self.assembler.add(self.keys[self.next])
+            self.next += 1
+        self.seconds += time.perf_counter() - t0
+
+
 def _map(ex: Executor, wc: WorkContext, pending: list[EpisodeRef], sidecars: dict[str, dict[str, Any]],
-         console: Console, show: bool, total: int, done: int) -> float:
-    """Annotate and stage `pending` on the executor; returns the seconds the workers spent."""
+         console: Console, show: bool, total: int, done: int, on_result: Any = None) -> float:
+    """Annotate and stage `pending` on the executor; returns the seconds the workers spent.
+    `on_result()` runs after each result is recorded (the in-order writer), while the workers
+    already hold their next chunks."""
     columns = [TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.fields[count]}"),
                TextColumn("{task.fields[rate]}"), TextColumn("{task.fields[rejected]}"),
                TimeElapsedColumn(), TextColumn("ETA {task.fields[eta]}")]
@@ -405,7 +456,7 @@ def _map(ex: Executor, wc: WorkContext, pending: list[EpisodeRef], sidecars: dic
             wc = replace(wc, progress_dir=str(progress_dir) if show else None)
             ctx = ex.context(wc)
             try:
-                chunk = chunk_size(len(pending), ex.workers)
+                chunk = chunk_for(ex, len(pending))
                 for i, result in map_unordered(ex, _work_in, pending, ctx, chunk=chunk, window=getattr(ex, "window", None)):
                     if isinstance(result, WorkerDied):
                         ref = pending[i]
@@ -416,6 +467,8 @@ def _map(ex: Executor, wc: WorkContext, pending: list[EpisodeRef], sidecars: dic
                     n = len(sidecars) - done
                     bar.update(task, advance=1, count=f"{len(sidecars)}/{total}",
                                rate=rate_text(n, time.perf_counter() - started, "episode"), rejected=f"rejected {rejected}")
+                    if on_result is not None:
+                        on_result()
             finally:
                 _progress_to(None)  # inline runs set it in this process
     return worker_s
@@ -460,7 +513,8 @@ def _summary_of(sidecar: dict[str, Any]) -> dict[str, Any]:
     memory stays flat in the number of episodes."""
     keep = ("key", "status", "length", "file", "reason", "signature")
     out = {k: sidecar[k] for k in keep if k in sidecar}
-    out["source_fingerprint"] = sidecar.get("episode", {}).get("source_fingerprint")
+    out["source_fingerprint"] = (sidecar["source_fingerprint"] if "source_fingerprint" in sidecar
+                                 else sidecar.get("episode", {}).get("source_fingerprint"))
     return out
 
 

@@ -13,7 +13,7 @@ from annotate.commands.help import epilog
 from annotate.commands.common import (AxisCm, FileMb, Images, MaxWorkerMb, Overwrite, Quiet, SubsetSeed, annotate_command,
                                       check_number, check_run_options, console, default_workers, fail)
 from annotate.workers import DEFAULT_MAX_WORKER_MB
-from annotate.commands.common import ExecutorKind, ExecutorOpt, MaxRetries, OUT_URI_HELP, RayAddress, open_executor, out_location
+from annotate.commands.common import ExecutorKind, ExecutorOpt, MaxRetries, OUT_URI_HELP, RayAddress, out_location
 from annotate.executors.base import DEFAULT_MAX_RETRIES
 
 SAMPLE_DATASETS = ("lerobot_v3", "plain")
