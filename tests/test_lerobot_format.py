@@ -13,7 +13,7 @@ import pyarrow.parquet as pq
 from PIL import Image
 
 from annotate.shards.dataset import data_files
-from annotate.shards.stats import ImageStats, image_episode_stats, image_sample_indices, image_values
+from annotate.shards.stats import ImageStats, image_episode_stats, image_histogram, image_sample_indices, image_values
 from tests.conftest import invoke
 
 
@@ -37,6 +37,18 @@ def test_image_stats_are_exact_per_channel_in_unit_range():
     merged.merge(image_episode_stats([_jpeg(f) for f in frames[:2]]))
     merged.merge(image_episode_stats([_jpeg(f) for f in frames[2:]]))
     assert merged.to_json() == st
+
+
+def test_image_histogram_counts_the_decoded_pixels():
+    rng = np.random.default_rng(1)
+    for shape in [(8, 6, 3), (64, 48, 3), (400, 320, 3)]:  # the last one downsampled
+        jpeg = _jpeg(rng.integers(0, 256, shape, dtype=np.uint8))
+        pixels = image_values(jpeg)
+        counted = np.stack([np.bincount(pixels[c], minlength=256) for c in range(3)])
+        np.testing.assert_array_equal(image_histogram(jpeg), counted)
+        by_pixels = ImageStats()
+        by_pixels.add(pixels)
+        assert by_pixels.hist.tolist() == counted.tolist()
 
 
 def test_image_sample_follows_lerobot_sizes():

@@ -61,17 +61,30 @@ def image_sample_indices(length: int) -> np.ndarray:
     return np.round(np.linspace(0, length - 1, n)).astype(np.int64) if length else np.zeros(0, np.int64)
 
 
-def image_values(jpeg: bytes) -> np.ndarray:
-    """(3, H*W) uint8 pixels of one stored frame, downsampled as LeRobot does for large images."""
+def _frame(jpeg: bytes):  # type: ignore[no-untyped-def]
+    """One stored frame decoded to RGB and downsampled as LeRobot does for large images."""
     from PIL import Image
 
-    with Image.open(io.BytesIO(jpeg)) as img:
-        img = img.convert("RGB")
-        w, h = img.size
-        if max(w, h) >= IMAGE_DOWNSAMPLE_ABOVE:
-            factor = int(max(w, h) / IMAGE_DOWNSAMPLE_TO)
-            img = img.resize((w // factor, h // factor), Image.Resampling.BOX)
-        return np.asarray(img, dtype=np.uint8).reshape(-1, 3).T
+    img = Image.open(io.BytesIO(jpeg))
+    img = img.convert("RGB")
+    w, h = img.size
+    if max(w, h) >= IMAGE_DOWNSAMPLE_ABOVE:
+        factor = int(max(w, h) / IMAGE_DOWNSAMPLE_TO)
+        img = img.resize((w // factor, h // factor), Image.Resampling.BOX)
+    return img
+
+
+def image_values(jpeg: bytes) -> np.ndarray:
+    """(3, H*W) uint8 pixels of one stored frame, downsampled as LeRobot does for large images."""
+    return np.asarray(_frame(jpeg), dtype=np.uint8).reshape(-1, 3).T
+
+
+def image_histogram(jpeg: bytes) -> np.ndarray:
+    """(3, 256) counts of each channel's values in one stored frame (downsampled as LeRobot does).
+    PIL counts them in C while the frame is still its own: the same integers as counting
+    `image_values`, at a fraction of the cost (copying the pixels out and binning them in numpy was
+    40 % of a JPEG episode's worker time)."""
+    return np.asarray(_frame(jpeg).histogram(), dtype=np.int64).reshape(3, 256)
 
 
 @dataclass
@@ -87,6 +100,11 @@ class ImageStats:
         self.images += 1
         offset = (np.arange(3, dtype=np.uint16) * 256)[:, None]  # one bincount for all three channels
         self.hist += np.bincount((pixels.astype(np.uint16) + offset).ravel(), minlength=768).reshape(3, 256)
+
+    def add_histogram(self, hist: np.ndarray) -> None:
+        """One frame's (3, 256) channel counts (`image_histogram`)."""
+        self.images += 1
+        self.hist += hist
 
     def merge(self, other: ImageStats) -> None:
         self.images += other.images
@@ -133,7 +151,7 @@ def image_episode_stats(jpegs: list[bytes]) -> ImageStats:
     """The image statistics of one episode's frames (LeRobot's sample of them)."""
     st = ImageStats()
     for i in image_sample_indices(len(jpegs)):
-        st.add(image_values(jpegs[i]))
+        st.add_histogram(image_histogram(jpegs[i]))
     return st
 
 
