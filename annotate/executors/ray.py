@@ -55,10 +55,12 @@ class RayExecutor:
         self.open_s = 0.0
 
     def chunk_size(self, n: int) -> int:
-        """Fewer, larger tasks than the local pool: a Ray task costs ~3 ms to schedule and return
-        here (benchmarks/bench_task_overhead.py), a pool task a third of that; 6 per worker still
-        balance the tail."""
-        return chunk_size(n, self.workers, per_worker=6, most=32)
+        """Larger tasks than the local pool's when there are many items (up to 32 a task: a Ray task
+        costs ~3 ms to schedule and return here, benchmarks/bench_task_overhead.py, a pool task a
+        third of that), but as many per worker (16), so the last ones still balance: with 6 per
+        worker, 2 Ray workers took 1.14x the local pool's time on 120 JPEG episodes (the tail of
+        10-episode tasks), with 16 1.03x; labels only 1.00x."""
+        return chunk_size(n, self.workers, per_worker=16, most=32)
 
     def __enter__(self) -> "RayExecutor":
         try:
