@@ -75,6 +75,8 @@ def _mount(where: Path, options: str) -> None:
 
 def _umount(where: Path) -> None:
     subprocess.run(["umount", str(where)], check=False)
+    if os.path.ismount(where):  # still busy (a memory-mapped staged file not yet collected): detach it
+        subprocess.run(["umount", "-l", str(where)], check=False)
 
 
 @pytest.fixture()
