@@ -42,7 +42,7 @@ import pyarrow.parquet as pq
 
 from annotate import __version__
 from annotate.shards.schema import IMAGE_TYPE, feature_shape, frame_schema, hf_feature, is_numeric, leaf_type, lerobot_feature
-from annotate.shards.store import LocalStore, Store, open_store
+from annotate.shards.store import LocalStore, Store, atomic_write_bytes, open_store
 from annotate.shards.stats import ImageStats, RunningStats, episode_stats, image_episode_stats, staged_image_stats
 
 STAGING = ".staging"
@@ -88,18 +88,6 @@ def file_digests(out: Path, known: dict[str, dict[str, Any]] | None = None) -> d
         d = known.get(rel)
         out_digests[rel] = d if d is not None and d["bytes"] == size else {"sha256": sha256_file(p), "bytes": size}
     return out_digests
-
-
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write via a temporary file in the same folder and rename: readers see all or nothing."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    try:
-        tmp.write_bytes(data)
-        os.replace(tmp, path)
-    except BaseException:  # a full disk or Ctrl-C: leave no half-written file behind
-        tmp.unlink(missing_ok=True)
-        raise
 
 
 def atomic_write_json(path: Path, obj: Any) -> None:

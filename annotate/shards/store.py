@@ -20,6 +20,7 @@ import os
 import re
 import shutil
 import tempfile
+from abc import ABC, abstractmethod
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -36,42 +37,62 @@ def is_uri(location: str | os.PathLike[str]) -> bool:
     return bool(_URI.match(str(location)))
 
 
-class Store:
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write via a temporary file in the same folder and rename: readers see all or nothing."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    try:
+        tmp.write_bytes(data)
+        os.replace(tmp, path)
+    except BaseException:  # a full disk or Ctrl-C: leave no half-written file behind
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+class Store(ABC):
     """A dataset root. Subclasses: `LocalStore` (a folder) and `ArrowStore` (a pyarrow filesystem)."""
 
     location: str  # what the user typed, for messages
     local_root: Path | None  # the folder, when the dataset is on this machine's filesystem
 
+    @abstractmethod
     def write_bytes(self, key: str, data: bytes) -> None:
-        raise NotImplementedError
+        ...
 
+    @abstractmethod
     def read_bytes(self, key: str) -> bytes:
         """The whole object; FileNotFoundError when there is none."""
-        raise NotImplementedError
+        ...
 
+    @abstractmethod
     def exists(self, key: str) -> bool:
-        raise NotImplementedError
+        ...
 
+    @abstractmethod
     def list(self, prefix: str) -> dict[str, int]:
         """{key: size} of every file under `prefix` (recursive), in ONE listing: on an object store
         each `exists` is a round trip, so a scan over many keys lists once and looks up here."""
-        raise NotImplementedError
+        ...
 
+    @abstractmethod
     def delete(self, key: str) -> None:
         """Remove one file (no error when it is absent)."""
-        raise NotImplementedError
+        ...
 
+    @abstractmethod
     def delete_tree(self, prefix: str) -> None:
         """Remove everything under `prefix` (no error when there is nothing)."""
-        raise NotImplementedError
+        ...
 
+    @abstractmethod
     def put_file(self, local: Path, key: str) -> None:
         """Copy a finished local file to `key`, streamed (a data file is up to --file-mb), whole or not at all."""
-        raise NotImplementedError
+        ...
 
+    @abstractmethod
     def open_input(self, key: str) -> pa.NativeFile:
         """A random-access reader (Parquet footers, Arrow IPC files)."""
-        raise NotImplementedError
+        ...
 
     def uri(self, key: str = "") -> str:
         """`key` as a location the user can paste (for messages)."""
@@ -89,15 +110,7 @@ class LocalStore(Store):
         return self.local_root / key if key else self.local_root
 
     def write_bytes(self, key: str, data: bytes) -> None:
-        path = self._path(key)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-        try:
-            tmp.write_bytes(data)
-            os.replace(tmp, path)
-        except BaseException:  # a full disk or Ctrl-C: leave no half-written file behind
-            tmp.unlink(missing_ok=True)
-            raise
+        atomic_write_bytes(self._path(key), data)
 
     def read_bytes(self, key: str) -> bytes:
         return self._path(key).read_bytes()
@@ -159,19 +172,26 @@ class ArrowStore(Store):
         if self._renames:
             self.fs.create_dir(path.rsplit("/", 1)[0], recursive=True)
 
-    def write_bytes(self, key: str, data: bytes) -> None:
+    @contextmanager
+    def _whole_output(self, key: str) -> Iterator[pa.NativeFile]:
+        """An output stream whose object appears under `key` whole or not at all: an object store's
+        PUT already is; a filesystem that renames (file://) writes a temporary file and moves it."""
         path = self._key(key)
         self._parent(path)
         target = f"{path}.tmp{os.getpid()}" if self._renames else path
         try:
             with self.fs.open_output_stream(target) as f:
-                f.write(data)
+                yield f
             if self._renames:
                 self.fs.move(target, path)
         except BaseException:
             if self._renames:
                 _quiet_delete(self.fs, target)
             raise
+
+    def write_bytes(self, key: str, data: bytes) -> None:
+        with self._whole_output(key) as f:
+            f.write(data)
 
     def read_bytes(self, key: str) -> bytes:
         with self.fs.open_input_stream(self._key(key)) as f:
@@ -196,19 +216,9 @@ class ArrowStore(Store):
             self.fs.delete_dir(path)
 
     def put_file(self, local: Path, key: str) -> None:
-        path = self._key(key)
-        self._parent(path)
-        target = f"{path}.tmp{os.getpid()}" if self._renames else path
-        try:
-            with open(local, "rb") as src, self.fs.open_output_stream(target) as dst:
-                for block in iter(lambda: src.read(_COPY_BLOCK), b""):
-                    dst.write(block)
-            if self._renames:
-                self.fs.move(target, path)
-        except BaseException:
-            if self._renames:
-                _quiet_delete(self.fs, target)
-            raise
+        with open(local, "rb") as src, self._whole_output(key) as dst:
+            for block in iter(lambda: src.read(_COPY_BLOCK), b""):
+                dst.write(block)
 
     def open_input(self, key: str) -> pa.NativeFile:
         return self.fs.open_input_file(self._key(key))
