@@ -44,7 +44,7 @@ from annotate.run_changes import describe_changes
 from annotate.progress import StepsBar, listening, rate_text
 from annotate.sources.base import SourceSpec, Stage
 from annotate.subset import composition
-from annotate.executors.base import DEFAULT_MAX_WORKER_MB, Executor, WorkerDied, chunk_for, map_unordered
+from annotate.executors.base import DEFAULT_MAX_WORKER_MB, Executor, WorkerDied, chunk_size, map_unordered
 from annotate.executors.factory import make_executor
 from annotate.executors.local import out_of_memory_reason
 
@@ -530,7 +530,7 @@ def _map(ex: Executor, wc: WorkContext, pending: list[EpisodeRef], sidecars: dic
             wc = replace(wc, progress_dir=str(progress_dir) if show else None)
             ctx = ex.context(wc)
             try:
-                chunk = chunk_for(ex, len(pending))
+                chunk = chunk_size(len(pending), ex.workers)
                 for i, result in map_unordered(ex, _work_in, pending, ctx, chunk=chunk, window=getattr(ex, "window", None),
                                                feed=feed):
                     if i >= len(pending):  # a data file

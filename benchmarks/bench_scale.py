@@ -20,12 +20,14 @@ and the machine's load average before the run. Ratios: RSS at each N over the sm
 2-worker map over the 1-worker map.
 
     .venv/bin/python benchmarks/bench_scale.py --episodes 10000 100000 --workers 1 2 --one-worker-max 10000
+    .venv/bin/python benchmarks/bench_scale.py --episodes 10000 --workers 1 2 --repeats 5   # the speed-up
     .venv/bin/python benchmarks/bench_scale.py --quick          # 2000 episodes, to try it
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import os
 import shutil
@@ -124,6 +126,9 @@ def main() -> None:
     ap.add_argument("--workers", type=int, nargs="+", default=[2])
     ap.add_argument("--executor", default="local")
     ap.add_argument("--quick", action="store_true", help="2000 episodes, 1 and 2 workers")
+    ap.add_argument("--repeats", type=int, default=1,
+                    help="run each configuration this many times, the configurations of one input round-robin "
+                         "(this shared machine's speed drifts by ~5%% over minutes); ratios from the medians")
     ap.add_argument("--keep", type=Path, help="make the inputs here and keep them (reused when present)")
     ap.add_argument("--one-worker-max", type=int, default=None, metavar="N",
                     help="run the 1-worker configuration only on inputs of at most N episodes (the speed-up is "
@@ -132,7 +137,7 @@ def main() -> None:
     if args.quick:
         args.episodes, args.workers = [2000], [1, 2]
     work = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="hyt-scale-"))
-    rows, results = [], {}
+    rows, runs = [], {}
     try:
         for n in args.episodes:
             src = work / f"in-{n}"
@@ -140,11 +145,11 @@ def main() -> None:
                 t = time.perf_counter()
                 make_dataset(src, n)
                 print(f"made {n} episodes in {time.perf_counter() - t:.1f} s: {src}", flush=True)
-            for w in args.workers:
+            for _, w in itertools.product(range(args.repeats), args.workers):
                 if w == 1 and args.one_worker_max is not None and n > args.one_worker_max:
                     continue
                 r = run_child(src, work / f"out-{n}-{w}", w, args.executor)
-                results[(n, w)] = r
+                runs.setdefault((n, w), []).append(r)
                 rows.append([str(n), f"{args.executor} w{w}", f"{r['load']:.2f}", f"{r['listing_s']:.2f}", f"{r['map_s']:.1f}",
                              f"{r['wall_s']:.1f}", f"{r['wall_s'] / r['map_s']:.2f}", f"{r['wall_s'] - r['run_s']:.1f}",
                              f"{r['finish_s']:.2f}", f"{r['cleanup_s']:.2f}",
@@ -155,18 +160,28 @@ def main() -> None:
               ["episodes", "config", "load", "listing s", "map s", "wall s", "wall/map", "cli s", "meta s", "cleanup s",
                "drv ms/ep", "run ms/ep", "rss MB",
                "rejected"], rows)
+        # each configuration's median run (by map time), for the ratios and the memory table
+        results = {k: sorted(v, key=lambda r: r["map_s"])[len(v) // 2] for k, v in runs.items()}
         ratios = []
         small = min(args.episodes)
         for (n, w), r in sorted(results.items()):
-            line = [str(n), f"w{w}", f"{r['rss_mb'] / results[(small, w)]['rss_mb']:.2f}"]
+            line = [str(n), f"w{w}", str(len(runs[(n, w)])), f"{r['map_s']:.1f}",
+                    f"{r['rss_mb'] / results[(small, w)]['rss_mb']:.2f}"]
             one = results.get((n, 1))
             line.append(f"{one['map_s'] / r['map_s']:.2f}x" if one else "-")
+            if one and len(runs[(n, w)]) > 1:  # the spread: slowest over fastest 1-worker run against this config's
+                maps = [x["map_s"] for x in runs[(n, w)]]
+                ones = [x["map_s"] for x in runs[(n, 1)]]
+                line.append(f"{min(ones) / max(maps):.2f}-{max(ones) / min(maps):.2f}x")
+            else:
+                line.append("-")
             ratios.append(line)
         table("Driver peak RSS (MB) per phase (sampled every 50 ms; 'X done': after X, until the next phase)",
               ["episodes", "config", "peaks"],
               [[str(n), f"w{w}", "  ".join(f"{k} {v:.0f}" for k, v in r["rss_phases"].items())]
                for (n, w), r in sorted(results.items())])
-        table("Ratios", ["episodes", "workers", f"rss / rss at {small}", "speed-up (map, over w1)"], ratios)
+        table("Ratios (medians of the repeats)", ["episodes", "workers", "runs", "median map s", f"rss / rss at {small}",
+                                                  "speed-up (map, over w1)", "range"], ratios)
     finally:
         if not args.keep:
             shutil.rmtree(work, ignore_errors=True)

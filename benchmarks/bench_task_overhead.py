@@ -41,7 +41,7 @@ def main() -> None:
     for kind in ("local", "ray"):
         ex = make_executor(kind, args.workers)
         with ex:
-            chunk = getattr(ex, "chunk_size", lambda n: chunk_size(n, ex.workers))(len(items))
+            chunk = chunk_size(len(items), ex.workers)
             per_item_ms(ex, items[: 4 * args.workers], 1)  # warm: every worker has imported and loaded
             one = per_item_ms(ex, items, 1)
             picked = per_item_ms(ex, items, chunk)

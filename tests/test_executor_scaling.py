@@ -35,13 +35,10 @@ def test_a_freed_slot_gets_its_next_chunk_before_the_caller_sees_the_result():
     assert sorted(t for t in ex.timeline if t.startswith("result")) == [f"result {i}" for i in range(4)]
 
 
-def test_ray_tasks_grow_larger_than_pool_tasks_only_when_there_are_many():
-    from annotate.executors.ray import RayExecutor
-
-    ray = RayExecutor(2, address=None, max_retries=1, max_worker_mb=None)
-    assert ray.chunk_size(120) == chunk_size(120, 2) == 3  # 16 tasks per worker: the tail balances
-    assert ray.chunk_size(6) == 1
-    assert ray.chunk_size(100_000) == 32 > chunk_size(100_000, 2) == 8  # many items: fewer round trips
+def test_tasks_grow_larger_only_when_there_are_many():
+    assert chunk_size(120, 2) == 3  # 16 tasks per worker: the tail balances
+    assert chunk_size(6, 2) == 1
+    assert chunk_size(100_000, 2) == 32  # many items: fewer round trips, each of which idles a worker
 
 
 def test_warm_up_imports_what_the_workers_need():

@@ -74,7 +74,7 @@ def test_a_chunk_that_died_is_split_and_only_the_guilty_item_is_lost():
 
 
 def test_chunks_stay_small_enough_to_balance():
-    assert chunk_size(6, 2) == 1 and chunk_size(120, 2) == 3 and chunk_size(100_000, 8) == 8
+    assert chunk_size(6, 2) == 1 and chunk_size(120, 2) == 3 and chunk_size(100_000, 8) == 32
 
 
 def test_ray_address_without_ray_executor_is_a_usage_error(clevr_input, tmp_path):

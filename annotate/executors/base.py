@@ -18,6 +18,7 @@ import os
 import pickle
 import signal
 import threading
+import time
 from collections import deque
 from collections.abc import Callable, Collection, Iterator, Sequence
 from dataclasses import dataclass
@@ -91,17 +92,15 @@ class Executor(Protocol):
         ...
 
 
-def chunk_size(n: int, workers: int, per_worker: int = 16, most: int = 8) -> int:
+def chunk_size(n: int, workers: int, per_worker: int = 16, most: int = 32) -> int:
     """Items per task: one while there are few, up to `most` when there are many per worker (keeps
-    `per_worker` chunks per worker, so the last ones still balance). An executor whose tasks cost
-    more to start (Ray) asks for fewer, larger ones through its own `chunk_size(n)`."""
+    `per_worker` chunks per worker, so the last ones still balance). Why up to 32: a task's round
+    trip idles its worker until the driver hands it the next (the pool keeps no more chunks in
+    flight than workers, so a death implicates only running items; ~1 ms here, a Ray task ~3 ms,
+    benchmarks/bench_task_overhead.py), which is a tenth of a 8-episode chunk of labels-only
+    episodes (~3 ms each); with 6 chunks per worker, 2 Ray workers took 1.14x the pool's time on
+    120 JPEG episodes (the tail of 10-episode tasks), with 16 1.03x."""
     return max(1, min(most, n // (max(1, workers) * per_worker)))
-
-
-def chunk_for(ex: Executor, n: int) -> int:
-    """The chunk size executor `ex` wants for a map of `n` items."""
-    pick = getattr(ex, "chunk_size", None)
-    return pick(n) if pick is not None else chunk_size(n, ex.workers)
 
 
 def warm(modules: Sequence[str], ctx: Any = None) -> int:
@@ -109,7 +108,6 @@ def warm(modules: Sequence[str], ctx: Any = None) -> int:
     of work needs (pyarrow, av, the source), so that the map's first episodes do not pay for it.
     It holds its slot a moment, so that each of the warm-up tasks lands on a worker of its own."""
     import importlib
-    import time
 
     for name in modules:
         importlib.import_module(name)
@@ -169,7 +167,7 @@ def map_in_order(ex: Executor, fn: Callable[[Any, Any], Any], items: Sequence[An
     """`[fn(item, value) for item in items]` on the executor, in item order; None for an item whose
     worker kept dying (a scan before the run: the item's own annotation reports it)."""
     out: list[Any] = [None] * len(items)
-    for i, result in map_unordered(ex, fn, items, ex.context(value), chunk=chunk_for(ex, len(items)),
+    for i, result in map_unordered(ex, fn, items, ex.context(value), chunk=chunk_size(len(items), ex.workers),
                                    window=getattr(ex, "window", None)):
         out[i] = None if isinstance(result, WorkerDied) else result
     return out
@@ -236,6 +234,52 @@ def _end_this_process() -> None:
     os.kill(os.getpid(), signal.SIGKILL)
 
 
+class _Watchdog:
+    """One thread per worker process that ends the process once an item has run past its deadline.
+
+    Why one for the whole process rather than a timer per item: starting a thread and waiting for
+    it to run cost each item two context switches, and on a busy machine each switch can hand the
+    core to another process for a time slice (labels-only episodes take ~3 ms: 20,000 switches
+    and a tenth of two workers' throughput on 10,000 of them). Arming and disarming only move the
+    deadline; the thread wakes when the time it slept towards passes (then looks again), or when
+    an item is armed with an earlier deadline than that (from idle, once)."""
+
+    def __init__(self) -> None:
+        self._reset()
+        os.register_at_fork(after_in_child=self._reset)  # a forked worker starts its own thread
+
+    def _reset(self) -> None:
+        self._cond = threading.Condition()
+        self._deadline: float | None = None
+        self._wakes_at: float | None = None  # None: asleep until armed
+        self._thread: threading.Thread | None = None
+
+    def arm(self, seconds: float) -> None:
+        with self._cond:
+            if self._thread is None:
+                self._thread = threading.Thread(target=self._watch, name="hyt-item-watchdog", daemon=True)
+                self._thread.start()
+            self._deadline = time.monotonic() + seconds
+            if self._wakes_at is None or self._deadline < self._wakes_at:
+                self._cond.notify()
+
+    def disarm(self) -> None:
+        with self._cond:
+            self._deadline = None
+
+    def _watch(self) -> None:
+        cond = self._cond
+        with cond:
+            while True:
+                self._wakes_at = self._deadline
+                if self._deadline is not None and self._deadline <= time.monotonic():
+                    _end_this_process()
+                cond.wait(None if self._deadline is None else self._deadline - time.monotonic())
+
+
+_WATCHDOG = _Watchdog()
+
+
 def timed(fn: Callable[[Any, Any], Any], item: Any, ctx: Any, timeout: float | None, *, own_process: bool) -> Any:
     """`fn(item, ctx)`, or `WorkerDied(timeout_reason)` once it has run `timeout` seconds.
 
@@ -247,12 +291,10 @@ def timed(fn: Callable[[Any, Any], Any], item: Any, ctx: Any, timeout: float | N
         _test_hang_hook(item)
         return fn(item, ctx)
     main = threading.current_thread() is threading.main_thread() and hasattr(signal, "setitimer")
-    watchdog = threading.Timer(timeout + TIMEOUT_GRACE_S, _end_this_process) if own_process else None
     previous = signal.signal(signal.SIGALRM, _on_alarm) if main else None
     try:
-        if watchdog is not None:
-            watchdog.daemon = True
-            watchdog.start()
+        if own_process:
+            _WATCHDOG.arm(timeout + TIMEOUT_GRACE_S)
         if main:
             signal.setitimer(signal.ITIMER_REAL, timeout)
         try:
@@ -264,8 +306,8 @@ def timed(fn: Callable[[Any, Any], Any], item: Any, ctx: Any, timeout: float | N
     except _EpisodeTimeout:
         return WorkerDied(timeout_reason(timeout))
     finally:
-        if watchdog is not None:
-            watchdog.cancel()
+        if own_process:
+            _WATCHDOG.disarm()
         if main:
             signal.signal(signal.SIGALRM, previous)
 
@@ -285,7 +327,6 @@ def _test_hang_hook(item: Any) -> None:
     key = os.environ.get("HYT_TEST_HANG_KEY")
     if not key or getattr(item, "key", None) != key:
         return
-    import time
 
     if os.environ.get("HYT_TEST_HANG_IN_C") == "1":
         signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGALRM})

@@ -17,7 +17,7 @@ from collections.abc import Callable, Collection, Sequence
 from pathlib import Path
 from typing import Any
 
-from annotate.executors.base import (DEFAULT_EPISODE_TIMEOUT, Context, ExecutorUnavailable, WorkerDied, _call, chunk_size,
+from annotate.executors.base import (DEFAULT_EPISODE_TIMEOUT, Context, ExecutorUnavailable, WorkerDied, _call,
                                      died_reason, warm)
 
 _LIMITED = False  # this Ray worker process's memory limit is set
@@ -61,22 +61,19 @@ class RayExecutor:
         self.is_open = False
         self.open_s = 0.0
 
-    def chunk_size(self, n: int) -> int:
-        """Larger tasks than the local pool's when there are many items (up to 32 a task: a Ray task
-        costs ~3 ms to schedule and return here, benchmarks/bench_task_overhead.py, a pool task a
-        third of that), but as many per worker (16), so the last ones still balance: with 6 per
-        worker, 2 Ray workers took 1.14x the local pool's time on 120 JPEG episodes (the tail of
-        10-episode tasks), with 16 1.03x; labels only 1.00x."""
-        return chunk_size(n, self.workers, per_worker=16, most=32)
-
     def __enter__(self) -> "RayExecutor":
-        try:
-            import ray
-        except ImportError:
-            raise ExecutorUnavailable('--executor ray needs Ray: pip install "hyt-annotate[ray]"') from None
         import time
 
         import annotate
+        from annotate import interrupt
+
+        try:
+            # Ctrl-C waits for the import (a second or two): cut half-way, Ray's partly imported
+            # modules printed an AttributeError traceback at exit
+            with interrupt.deferred():
+                import ray
+        except ImportError:
+            raise ExecutorUnavailable('--executor ray needs Ray: pip install "hyt-annotate[ray]"') from None
 
         t0 = time.perf_counter()
 
@@ -92,8 +89,6 @@ class RayExecutor:
         env |= {"OMP_NUM_THREADS": "1", "HYT_WORKER_THREADS": str(threads), "HYT_MAX_WORKER_MB": str(self.max_mb or 0),
                 "PYTHONPATH": os.pathsep.join(filter(None, [root, os.environ.get("PYTHONPATH")]))}
         common = dict(log_to_driver=False, runtime_env={"env_vars": env}, configure_logging=False)
-        from annotate import interrupt
-
         try:
             # Ctrl-C waits for the start to finish (seconds), then stops what started: cut in the
             # middle of ray.init, Ray was left half up (its teardown at exit crashed, signal 11)
