@@ -128,7 +128,8 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="2000 episodes, 1 and 2 workers")
     ap.add_argument("--repeats", type=int, default=1,
                     help="run each configuration this many times, the configurations of one input round-robin "
-                         "(this shared machine's speed drifts by ~5%% over minutes); ratios from the medians")
+                         "(this shared machine's speed drifts by ~5%% over minutes); speed-ups of the median maps "
+                         "and of each round's pair")
     ap.add_argument("--keep", type=Path, help="make the inputs here and keep them (reused when present)")
     ap.add_argument("--one-worker-max", type=int, default=None, metavar="N",
                     help="run the 1-worker configuration only on inputs of at most N episodes (the speed-up is "
@@ -169,10 +170,9 @@ def main() -> None:
                     f"{r['rss_mb'] / results[(small, w)]['rss_mb']:.2f}"]
             one = results.get((n, 1))
             line.append(f"{one['map_s'] / r['map_s']:.2f}x" if one else "-")
-            if one and len(runs[(n, w)]) > 1:  # the spread: slowest over fastest 1-worker run against this config's
-                maps = [x["map_s"] for x in runs[(n, w)]]
-                ones = [x["map_s"] for x in runs[(n, 1)]]
-                line.append(f"{min(ones) / max(maps):.2f}-{max(ones) / min(maps):.2f}x")
+            if one and len(runs[(n, w)]) > 1:  # each round's 1-worker run over the same round's run
+                paired = sorted(a["map_s"] / b["map_s"] for a, b in zip(runs[(n, 1)], runs[(n, w)]))
+                line.append(f"{paired[len(paired) // 2]:.2f}x ({paired[0]:.2f}-{paired[-1]:.2f}x)")
             else:
                 line.append("-")
             ratios.append(line)
@@ -181,7 +181,7 @@ def main() -> None:
               [[str(n), f"w{w}", "  ".join(f"{k} {v:.0f}" for k, v in r["rss_phases"].items())]
                for (n, w), r in sorted(results.items())])
         table("Ratios (medians of the repeats)", ["episodes", "workers", "runs", "median map s", f"rss / rss at {small}",
-                                                  "speed-up (map, over w1)", "range"], ratios)
+                                                  "speed-up (median maps)", "per round: median (range)"], ratios)
     finally:
         if not args.keep:
             shutil.rmtree(work, ignore_errors=True)
