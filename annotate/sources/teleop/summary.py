@@ -9,6 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+import pyarrow as pa
 import pyarrow.parquet as pq
 from rich.console import Console
 
@@ -28,32 +29,44 @@ class TeleopCounts:
 
 
 def filtered_counts(out: Path | str) -> TeleopCounts:
+    """The counts, summed one meta/episodes file at a time with Arrow compute: at 1M episodes a
+    Python dict per episode would be the largest thing the driver ever held."""
+    import pyarrow.compute as pc
+
     from annotate.shards.store import open_store
 
     store = open_store(out)
     keys = sorted(k for k in store.list("meta/episodes") if k.endswith(".parquet"))
     cols = ["hyt/resampled_steps", "hyt/no_motion_filtered", "hyt/grasp_attempts", "hyt/fps_in"]
     optional = ["hyt/task_words", "hyt/num_cycles"]
-    rows: list[dict] = []
+    episodes = resampled = filtered = retried = multi = cycles = 0
+    fps: set[float] = set()
+    words: dict[str, int] = {}
     for key in keys:
         with store.open_input(key) as f:
             pf = pq.ParquetFile(f)
-            if all(c in pf.schema_arrow.names for c in cols):
-                rows.extend(pf.read(columns=cols + [c for c in optional if c in pf.schema_arrow.names]).to_pylist())
-    words: dict[str, int] = {}
-    for r in rows:
-        form = r.get("hyt/task_words") or "paper"
-        words[form] = words.get(form, 0) + 1
-    return TeleopCounts(
-        episodes=len(rows),
-        resampled_steps=sum(r["hyt/resampled_steps"] for r in rows),
-        no_motion_filtered=sum(r["hyt/no_motion_filtered"] for r in rows),
-        retried_grasps=sum(r["hyt/grasp_attempts"] > 1 for r in rows),
-        fps_in=tuple(sorted({round(r["hyt/fps_in"], 1) for r in rows})),
-        task_words=words,
-        multi_cycle=sum((r.get("hyt/num_cycles") or 1) > 1 for r in rows),
-        cycles=sum(r.get("hyt/num_cycles") or 1 for r in rows),
-    )
+            names = pf.schema_arrow.names
+            if not all(c in names for c in cols):
+                continue
+            t = pf.read(columns=cols + [c for c in optional if c in names])
+        episodes += t.num_rows
+        resampled += pc.sum(t["hyt/resampled_steps"]).as_py() or 0
+        filtered += pc.sum(t["hyt/no_motion_filtered"]).as_py() or 0
+        retried += pc.sum(pc.greater(t["hyt/grasp_attempts"], 1).cast("int64")).as_py() or 0
+        fps |= {round(v, 1) for v in pc.unique(t["hyt/fps_in"]).to_pylist()}
+        n_cycles = (pc.fill_null(t["hyt/num_cycles"], 1) if "hyt/num_cycles" in names
+                    else pa.chunked_array([pa.array([1] * t.num_rows, pa.int64())]))
+        n_cycles = pc.if_else(pc.equal(n_cycles, 0), 1, n_cycles)  # `or 1`: 0 counts as one, as before
+        cycles += pc.sum(n_cycles).as_py() or 0
+        multi += pc.sum(pc.greater(n_cycles, 1).cast("int64")).as_py() or 0
+        forms = (pc.fill_null(t["hyt/task_words"], "paper") if "hyt/task_words" in names
+                 else pa.chunked_array([pa.array(["paper"] * t.num_rows)]))
+        forms = pc.if_else(pc.equal(forms, ""), "paper", forms)
+        for entry in pc.value_counts(forms).to_pylist():
+            words[entry["values"]] = words.get(entry["values"], 0) + entry["counts"]
+    return TeleopCounts(episodes=episodes, resampled_steps=resampled, no_motion_filtered=filtered,
+                        retried_grasps=retried, fps_in=tuple(sorted(fps)), task_words=words, multi_cycle=multi,
+                        cycles=cycles)
 
 
 def print_teleop_summary(counts: TeleopCounts, kind: str, options: TeleopOptions, console: Console) -> None:
