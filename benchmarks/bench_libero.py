@@ -52,7 +52,7 @@ METRICS = ("start_err", "iou_seg", "iou_proj", "px_err", "subtask_count_ok", "by
 
 def quality(root: Path, orientation: Orientation) -> dict[str, dict[str, list]]:
     """Per layout (as the generator wrote it), the label errors of every demo with truth."""
-    refs, rejects, sizes = source.list_episodes(root)
+    refs, rejects, _ = source.list_episodes(root)
     if rejects:
         raise SystemExit(f"listing rejected: {rejects}")
     by_key = {(r.path, r.key.rsplit("/", 1)[-1]): r for r in refs}

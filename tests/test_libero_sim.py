@@ -65,8 +65,8 @@ def _check_against_truth(ep, truth: dict, size: int, max_start_error: int = 3) -
 
 @pytest.fixture(scope="module")
 def sample_episode():
-    refs, rejects, sizes = source.list_episodes(SAMPLE.parent)
-    assert not rejects and sizes == {"128": 1} and len(refs) == 1
+    refs, rejects, facts = source.list_episodes(SAMPLE.parent)
+    assert not rejects and facts["image_sizes"] == {"128": 1} and len(refs) == 1
     options = source.LiberoOptions(image_size=128)
     return refs[0], options, source.annotate_episode(refs[0], options)
 

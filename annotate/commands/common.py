@@ -340,13 +340,13 @@ def _annotate_listed(source: Any, ex: Any, *, input_path: Path, out_path: Path, 
 def executor_map(ex: Any) -> Callable[[Callable[[Any, Any], Any], Any], list[Any]]:
     """`map_items` for a source's listing: fn over the items on the opened executor, one task per
     item (a listing part is thousands of episodes), the results in item order. A part whose
-    worker keeps dying is a usage error naming it (nothing is written yet)."""
+    worker keeps dying is a usage error naming it (nothing is written yet). Even a single part
+    goes to a worker: what it reads is the input's (a 60 MB info.json, a 400 MB HDF5 attribute),
+    and only there is it under the workers' memory limit; the round trip costs ~1 ms."""
     from annotate.executors.base import WorkerDied, map_unordered
 
     def map_items(fn: Callable[[Any, Any], Any], items: Any) -> list[Any]:
         items = list(items)
-        if len(items) <= 1:  # one part: no round trip to a worker
-            return [fn(item, None) for item in items]
         out: list[Any] = [None] * len(items)
         for i, result in map_unordered(ex, fn, items, ex.context(None), window=getattr(ex, "window", None)):
             if isinstance(result, WorkerDied):

@@ -36,6 +36,15 @@ from annotate.subset import Strata
 MapItems = Callable[[Callable[[Any, Any], Any], Sequence[Any]], list[Any]]
 
 
+# `scan(fn, refs, value)` -> [fn(ref, value) per ref], in ref order (None for a ref whose worker kept dying).
+Scan = Callable[[Callable[[EpisodeRef, Any], Any], Sequence[EpisodeRef], Any], list[Any]]
+
+
+def in_process(fn: Callable[[EpisodeRef, Any], Any], refs: Sequence[EpisodeRef], value: Any) -> list[Any]:
+    """A scan in this process: `Listing.scan`'s stand-in outside a command."""
+    return [fn(ref, value) for ref in refs]
+
+
 @dataclass
 class Listing:
     """What a source found under an input: the usable episodes, the refused ones (each
@@ -49,7 +58,7 @@ class Listing:
     # Where `make_options` runs a per-episode read (teleop's gripper polarity): `scan(fn, refs,
     # value)` -> [fn(ref, value) per ref], in ref order. The command points it at the run's
     # executor, so those reads keep the workers' memory limit; None: in this process.
-    scan: Callable[[Callable[[EpisodeRef, Any], Any], Sequence[EpisodeRef], Any], list[Any]] | None = None
+    scan: Scan | None = None
 
 
 @dataclass(frozen=True)

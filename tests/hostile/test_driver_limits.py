@@ -229,10 +229,12 @@ def test_a_non_utf8_hdf5_attribute_rejects_its_file_naming_the_attribute(tmp_pat
 
 
 @pytest.mark.sim  # reads the task files the libero package ships (BDDL): the libero extra
-def test_a_huge_hdf5_attribute_is_refused_before_the_listing_reads_it(tmp_path):
-    """The LIBERO listing reads each file's attributes in the driver: a 400 MB attribute (dense
-    attribute storage allows it) is refused from its stored size, naming it, and the file's demos
-    are not listed; the other file lists."""
+def test_a_huge_hdf5_attribute_is_refused_and_costs_the_driver_nothing(tmp_path):
+    """A 400 MB attribute (dense attribute storage allows it) is refused from its stored size,
+    naming it, and the file's demos are not listed; the other file lists. libhdf5 decodes an
+    attribute's data whenever it opens or lists it (about 1.3 GB of peak, 3x the attribute), so
+    the files are opened on the executor's workers: the driver's own peak stays that of its
+    imports (it was 1.3 GB when the driver listed)."""
     import sys
 
     import h5py
@@ -249,22 +251,23 @@ def test_a_huge_hdf5_attribute_is_refused_before_the_listing_reads_it(tmp_path):
             data.attrs[k] = v
         data.attrs.create("env_args", np.zeros(400 << 17))  # 400 MB of float64
     probe = PEAK_MB_SOURCE + ("import json, resource, sys, time\n"
+             "from annotate.commands.common import executor_map\n"
+             "from annotate.executors.factory import make_executor\n"
              "from annotate.sources.libero import source\n"
              "t = time.perf_counter()\n"
-             "refs, rejects, _ = source.list_episodes(sys.argv[1])\n"
+             "with make_executor('local', 2) as ex:\n"
+             "    refs, rejects, facts = source.list_episodes(sys.argv[1], None, executor_map(ex))\n"
              "print(json.dumps({'refs': sorted({str(r.path) for r in refs}), 'rejects': rejects, 'seconds': time.perf_counter() - t,\n"
-             "                  'peak_mb': peak_mb()}))\n")
+             "                  'objects': sorted(facts['objects']), 'peak_mb': peak_mb()}))\n")
     res = subprocess.run([sys.executable, "-c", probe, str(root)], cwd=REPO, capture_output=True, text=True, timeout=300,
                          env={**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")])})
     assert res.returncode == 0, res.stderr
     out = json.loads(res.stdout.strip().splitlines()[-1])
-    print(f"\nHDF5 attribute of 400 MB: listing peak {out['peak_mb']:.0f} MB, {out['seconds']:.1f} s")
+    print(f"\nHDF5 attribute of 400 MB: listing on 2 workers, driver peak {out['peak_mb']:.0f} MB, {out['seconds']:.1f} s")
     (reject,) = out["rejects"]
     assert reject["file"] == str(victim) and "data.attrs['env_args']" in reject["reason"] and "419 MB" in reject["reason"]
-    assert out["refs"] == [str(good)]
-    # Not bounded: libhdf5 decodes an attribute's data whenever it opens or lists it (peak about
-    # 1.3 GB here, 3x the attribute), so the refusal saves what it would cost afterwards, not that;
-    # what does bound it is the file's own size on disk (attributes are never compressed).
+    assert out["refs"] == [str(good)] and out["objects"] == [str(good)]
+    assert out["peak_mb"] < 400
 
 
 def test_an_input_column_named_like_ours_is_renamed_not_clobbered(tmp_path):
@@ -366,3 +369,41 @@ def test_extra_columns_cost_linearly(tmp_path):
         assert sum(name.startswith("extra_") for name in ep.columns) == n
     print(f"\n500 columns {seconds[500]:.2f} s, 2000 columns {seconds[2000]:.2f} s ({seconds[2000] / seconds[500]:.1f}x)")
     assert seconds[2000] < 8 * seconds[500] + 1.0  # 4x the columns; quadratic would be 16x
+
+
+DRIVER_PEAK = PEAK_MB_SOURCE + (
+    "import json, sys\n"
+    "from cli import main\n"
+    "sys.argv = ['annotate', *sys.argv[1:]]\n"
+    "try:\n"
+    "    main()\n"
+    "except SystemExit as e:\n"
+    "    code = e.code or 0\n"
+    "print('PEAK ' + json.dumps({'code': code, 'peak_mb': peak_mb()}))\n"
+)
+
+
+def test_a_huge_info_json_costs_the_driver_nothing(clevr_input, tmp_path):
+    """The dataset's object slots and robot come from every selected demo's info.json and
+    ep_info.json, read on the workers (`Listing.scan`): a 60 MB info.json (under the 64 MB cap of
+    a metadata file, so it is a genuine demo and annotated) cost the driver 390 MB when it read
+    them all itself."""
+    import sys
+
+    root = copy_tree(clevr_input, tmp_path / "in")
+    victim = sorted(root.rglob("info.json"))[0]
+    info = json.loads(victim.read_text())
+    info["padding"] = [0.5] * (12 << 20)  # 60 MiB of JSON ("0.5, " each), ~400 MB as Python objects
+    victim.write_text(json.dumps(info))
+    out = tmp_path / "out"
+    res = subprocess.run([sys.executable, "-c", DRIVER_PEAK, "clevrskills", "--input", str(root), "--out", str(out),
+                          "--images", "none", "--workers", "2", "--quiet"], cwd=REPO, capture_output=True, text=True,
+                         timeout=600, env={**os.environ, "PYTHONPATH": str(REPO)})
+    line = [x for x in res.stdout.splitlines() if x.startswith("PEAK ")]
+    assert line, res.stdout + res.stderr
+    got = json.loads(line[-1][5:])
+    print(f"\ninfo.json of {victim.stat().st_size >> 20} MB: exit {got['code']}, driver peak {got['peak_mb']:.0f} MB")
+    assert got["code"] == 0, res.stdout + res.stderr
+    manifest = json.loads((out / "meta/manifest.json").read_text())
+    assert manifest["counts"]["annotated"] == len(list(root.rglob("info.json")))
+    assert got["peak_mb"] < 300

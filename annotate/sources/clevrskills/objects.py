@@ -19,6 +19,7 @@ import numpy as np
 from annotate import safe_io
 from annotate.episode import EpisodeError, EpisodeRef
 from annotate.labels.objects import bounded_object_list
+from annotate.sources.base import Scan, in_process
 from annotate.labels.objects import object_columns as shared_columns
 from annotate.formats import clevrskills as native
 
@@ -74,20 +75,27 @@ def slot_names(folder: Path, info: dict[str, Any]) -> tuple[list[str], list[str]
     return ids, names
 
 
-def dataset_objects(selected: list[EpisodeRef]) -> tuple[str, ...]:
+def dataset_objects(selected: list[EpisodeRef], scan: Scan | None = None) -> tuple[str, ...]:
     """The union of the selected demos' objects, in the order they first appear (demos in
     selection order, each demo's objects in id order): the slots of the object columns.
+    `scan(fn, refs, value)`: where each demo's info.json is read (the run's executor, as
+    `Listing.scan`: a 60 MB info.json cost the driver 390 MB when it read them all); here by default.
 
     Why before the run: LeRobot features have one fixed shape, so every row needs the same slots."""
     names: dict[str, None] = {}
-    for ref in selected:
-        try:
-            info = safe_io.load_json(ref.path / native.INFO, ref.path)
-        except (EpisodeError, safe_io.InputFileError):
-            continue  # its episode is rejected with the reason when it is annotated
-        if isinstance(info, dict):
-            names.update(dict.fromkeys(slot_names(ref.path, info)[1]))
+    for demo in (scan or in_process)(demo_objects, selected, None):
+        names.update(dict.fromkeys(demo or ()))  # None: its worker died; the episode is rejected then
     return bounded_object_list(names, "the selected ClevrSkills demos")
+
+
+def demo_objects(ref: EpisodeRef, _ctx: Any = None) -> tuple[str, ...]:
+    """One demo's object names in id order (a scan task: may run on a worker); none for a demo whose
+    info.json cannot be read (it is rejected with the reason when it is annotated)."""
+    try:
+        info = safe_io.load_json(ref.path / native.INFO, ref.path)
+    except (EpisodeError, safe_io.InputFileError):
+        return ()
+    return tuple(slot_names(ref.path, info)[1]) if isinstance(info, dict) else ()
 
 
 def object_columns(folder: Path, info: dict[str, Any], num_steps: int, video_size: tuple[int, int] | None,

@@ -13,19 +13,22 @@ robot_type is one string per dataset: all selected episodes' robots, distinct, s
 from __future__ import annotations
 
 import re
+from typing import Any
 
 from annotate import safe_io
 from annotate.episode import EpisodeError, EpisodeRef
 from annotate.formats import clevrskills as native
+from annotate.sources.base import Scan, in_process
 
 CLEVRSKILLS_ROBOT = "xarm6_vacuum"
 # A robot name is an identifier, never free text from the file: anything else counts as no marker.
 _NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}")
 
 
-def episode_robot(ref: EpisodeRef) -> str:
+def episode_robot(ref: EpisodeRef, _ctx: Any = None) -> str:
     """The robot one demo names in its ep_info.json, else ClevrSkills' (also for an unreadable
-    file: that episode is rejected with the reason when it is annotated, and names nothing)."""
+    file: that episode is rejected with the reason when it is annotated, and names nothing).
+    A scan task: may run on a worker."""
     try:
         ep_info = safe_io.load_json(ref.path / native.EP_INFO, ref.path)
     except (EpisodeError, safe_io.InputFileError):
@@ -35,7 +38,9 @@ def episode_robot(ref: EpisodeRef) -> str:
     return robot if isinstance(robot, str) and _NAME.fullmatch(robot) else CLEVRSKILLS_ROBOT
 
 
-def robot_type(selected: list[EpisodeRef]) -> str:
-    """The dataset's robot_type from the selected demos (ClevrSkills' robot when there are none)."""
-    names = sorted({episode_robot(ref) for ref in selected}) or [CLEVRSKILLS_ROBOT]
+def robot_type(selected: list[EpisodeRef], scan: Scan | None = None) -> str:
+    """The dataset's robot_type from the selected demos (ClevrSkills' robot when there are none);
+    `scan`: where each demo's ep_info.json is read (as in objects.dataset_objects)."""
+    robots = (scan or in_process)(episode_robot, selected, None)
+    names = sorted({robot for robot in robots if robot is not None}) or [CLEVRSKILLS_ROBOT]
     return ",".join(names)

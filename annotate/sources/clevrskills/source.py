@@ -228,13 +228,14 @@ class ClevrSkillsSource:
         return Listing(refs, rejects, "traj_* episode folders")
 
     def make_options(self, listing: Listing, selected: list[EpisodeRef], settings: Mapping[str, Any]) -> ClevrSkillsOptions:
-        """settings: images, image_size, thresholds. The object list and the robot are the selected demos'."""
+        """settings: images, image_size, thresholds. The object list and the robot are the selected
+        demos', read where the episodes run (`listing.scan`)."""
         from annotate.sources.clevrskills.objects import dataset_objects
         from annotate.sources.clevrskills.robot import robot_type
 
         return ClevrSkillsOptions(images=settings["images"], image_size=settings["image_size"],
-                                  thresholds=settings["thresholds"], objects=dataset_objects(selected),
-                                  robot_type=robot_type(selected))
+                                  thresholds=settings["thresholds"], objects=dataset_objects(selected, listing.scan),
+                                  robot_type=robot_type(selected, listing.scan))
 
     def spec(self, options: ClevrSkillsOptions) -> SourceSpec:
         return source_spec(options)

@@ -83,60 +83,77 @@ class LiberoOptions:
                 "min_box_pixels": self.min_box_pixels, "objects": list(self.objects)}
 
 
-def dataset_objects(selected: list[EpisodeRef], suite: str | None) -> tuple[str, ...]:
+def dataset_objects(selected: list[EpisodeRef], objects_by_file: Mapping[str, Sequence[str]]) -> tuple[str, ...]:
     """Every object of every task among the selected demos, in the order the tasks first appear
     (each task's movable objects, then its fixtures but the table, as its scene names them).
+    `objects_by_file`: each listed file's task objects, as the listing found them (the driver
+    opens no HDF5 file again).
 
     Why one list for the dataset: LeRobot features have one fixed shape, so per-object arrays
     need the same slots on every row; a multi-task dataset gets the union of its tasks' objects.
     """
     names: dict[str, None] = {}
-    seen: set[Path] = set()
+    seen: set[str] = set()
     for ref in selected:
-        if ref.path in seen:
-            continue
-        seen.add(ref.path)
-        try:
-            resolved = tasks.resolve(ref.path, hdf5.open_file(ref.path).attrs, suite)
-        except (EpisodeError, ValueError, OSError, KeyError):
-            continue  # its episodes are rejected with the reason when they are annotated
-        names.update(dict.fromkeys(resolved.task.scene_objects))
+        path = str(ref.path)
+        if path not in seen:
+            seen.add(path)
+            names.update(dict.fromkeys(objects_by_file.get(path, ())))
     return bounded_object_list(names, "the selected LIBERO tasks")
 
 
 # --------------------------------------------------------------------------- listing
 
 
-def list_episodes(root: Path, suite: str | None = None) -> tuple[list[EpisodeRef], list[dict[str, str]], dict[str, int]]:
+def list_episodes(root: Path, suite: str | None = None,
+                  map_items: Any = None) -> tuple[list[EpisodeRef], list[dict[str, str]], dict[str, Any]]:
     """Every demo of every *.hdf5 under `root` (recursively) as cheap refs, listing rejects, and
-    how many demos store each image size."""
+    facts: how many demos store each image size ("image_sizes"), each file's task objects
+    ("objects", by path).
+
+    The driver only walks the folders; opening each file, which decodes its attributes (libhdf5
+    reads a 400 MB attribute whole, ~1.3 GB of peak, before anything can refuse it), and resolving
+    its task run one file per task on the executor's workers, under their memory limit, when
+    `map_items(fn, items)` is given; the results are joined in walk order."""
     root = Path(root)
     if not root.exists():
         raise FileNotFoundError(f"--input {root} does not exist")
     files = [root] if root.is_file() else sorted(p for p in safe_io.walk_files(root) if p.suffix in (".hdf5", ".h5") and not p.is_dir())
+    items = [(str(root), str(path), suite) for path in files]
+    results = map_items(list_file, items) if map_items is not None else [list_file(item) for item in items]
     refs: list[EpisodeRef] = []
     rejects: list[dict[str, str]] = []
     sizes: dict[str, int] = {}
-    for path in files:
-        rel = path.name if root.is_file() else path.relative_to(root).as_posix()
-        try:
-            if not root.is_file():  # a FIFO would block h5py's open; a symlink may not leave the input
-                safe_io.regular_file(path, root)
-        except safe_io.InputFileError as exc:
-            rejects.append({"episode": rel, "file": exc.file, "reason": exc.reason})
-            continue
-        try:
-            listing = hdf5.open_file(path)
-            resolved = tasks.resolve(path, listing.attrs, suite)
-        except EpisodeError as exc:
-            rejects.append({"episode": rel, "file": exc.file, "reason": exc.reason})
-            continue
-        sig = hdf5.signature(path)
-        for demo in listing.demos:
-            refs.append(EpisodeRef(NAME, f"{rel}/{demo}", path, f"{sig}-{demo}", (resolved.name,)))
-        if listing.image_size is not None:
-            sizes[str(listing.image_size)] = sizes.get(str(listing.image_size), 0) + len(listing.demos)
-    return refs, rejects, sizes
+    objects: dict[str, tuple[str, ...]] = {}
+    for (_, path, _), (file_refs, file_rejects, size, scene_objects) in zip(items, results, strict=True):
+        refs += file_refs
+        rejects += file_rejects
+        if size is not None:
+            sizes[str(size)] = sizes.get(str(size), 0) + len(file_refs)
+        if file_refs:
+            objects[path] = scene_objects
+    return refs, rejects, {"image_sizes": sizes, "objects": objects}
+
+
+def list_file(item: tuple[str, str, str | None], _ctx: Any = None
+              ) -> tuple[list[EpisodeRef], list[dict[str, str]], int | None, tuple[str, ...]]:
+    """One file's demos as refs, or its listing reject; the image size its demos store and its
+    task's objects (a listing task: may run on a worker)."""
+    root, path, suite = Path(item[0]), Path(item[1]), item[2]
+    rel = path.name if root.is_file() else path.relative_to(root).as_posix()
+    try:
+        if not root.is_file():  # a FIFO would block h5py's open; a symlink may not leave the input
+            safe_io.regular_file(path, root)
+    except safe_io.InputFileError as exc:
+        return [], [{"episode": rel, "file": exc.file, "reason": exc.reason}], None, ()
+    try:
+        listing = hdf5.open_file(path)
+        resolved = tasks.resolve(path, listing.attrs, suite)
+    except EpisodeError as exc:
+        return [], [{"episode": rel, "file": exc.file, "reason": exc.reason}], None, ()
+    sig = hdf5.signature(path)
+    refs = [EpisodeRef(NAME, f"{rel}/{demo}", path, f"{sig}-{demo}", (resolved.name,)) for demo in listing.demos]
+    return refs, [], listing.image_size, tuple(resolved.task.scene_objects)
 
 
 # --------------------------------------------------------------------------- replay (per process caches)
@@ -432,8 +449,8 @@ class LiberoSource:
     strata = STRATA
 
     def list_episodes(self, input: Path, settings: Mapping[str, Any], map_items: Any = None) -> Listing:
-        refs, rejects, sizes = list_episodes(input, settings.get("suite"))
-        return Listing(refs, rejects, "LIBERO demo files (*.hdf5)", {"image_sizes": sizes})
+        refs, rejects, facts = list_episodes(input, settings.get("suite"), map_items)
+        return Listing(refs, rejects, "LIBERO demo files (*.hdf5)", facts)
 
     def make_options(self, listing: Listing, selected: list[EpisodeRef], settings: Mapping[str, Any]) -> LiberoOptions:
         """settings: images, orientation, boxes, horizon, thresholds, suite and, with --llm, planner.
@@ -445,7 +462,7 @@ class LiberoSource:
         planner = {"planner": settings["planner"]} if settings.get("planner") is not None else {}
         return LiberoOptions(images=settings["images"], orientation=settings["orientation"], boxes=settings["boxes"],
                              horizon=settings["horizon"], thresholds=settings["thresholds"], image_size=image_size,
-                             suite=settings.get("suite"), objects=dataset_objects(selected, settings.get("suite")),
+                             suite=settings.get("suite"), objects=dataset_objects(selected, listing.facts["objects"]),
                              **planner)
 
     def spec(self, options: LiberoOptions) -> SourceSpec:

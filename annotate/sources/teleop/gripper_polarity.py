@@ -32,6 +32,7 @@ from typing import Any, Callable
 import numpy as np
 
 from annotate.episode import EpisodeRef
+from annotate.sources.base import Scan, in_process
 
 START_ROWS = 10  # "the first readings": their median is where the episode starts
 PERCENTILE = 1.0  # per-episode extremes, robust to a few spikes
@@ -172,13 +173,8 @@ def episode_summary(ref: EpisodeRef, read: Callable[[EpisodeRef], np.ndarray]) -
         return None    # foresaw: the episode's annotation rejects it with the reason
 
 
-def _here(fn: Callable[[EpisodeRef, Any], Any], refs: Sequence[EpisodeRef], value: Any) -> list[Any]:
-    return [fn(ref, value) for ref in refs]
-
-
 def resolve(options: Any, refs: list[EpisodeRef], read: Callable[[EpisodeRef], np.ndarray],
-            scan: Callable[[Callable[[EpisodeRef, Any], Any], Sequence[EpisodeRef], Any], list[Any]] | None = None,
-            ) -> tuple[Any, str | None]:
+            scan: Scan | None = None) -> tuple[Any, str | None]:
     """The teleop options (a dataclass with gripper_open_value, gripper_closed_value and
     columns.gripper) with both gripper values set, and the line to print when any was inferred;
     `read(ref)` is one episode's raw gripper column. Both flags given: nothing is read.
@@ -186,7 +182,7 @@ def resolve(options: Any, refs: list[EpisodeRef], read: Callable[[EpisodeRef], n
     (the run's executor, under the workers' limits; in this process when None)."""
     if options.gripper_open_value is not None and options.gripper_closed_value is not None:
         return options, None
-    summaries = (scan or _here)(episode_summary, sample(refs), read)
+    summaries = (scan or in_process)(episode_summary, sample(refs), read)
     episodes = [e for e in summaries if e is not None]
     unread = len(summaries) - len(episodes)
     if not episodes and unread:

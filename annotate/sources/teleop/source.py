@@ -45,7 +45,7 @@ from annotate.episode import AnnotatedEpisode, EpisodeError, EpisodeRef, check_f
 from annotate.labels.gripper import GripperThresholds, closure
 from annotate.labels.motion import MotionThresholds
 from annotate.shards.schema import IMAGE_TYPE, LEROBOT_LANGUAGE_COLUMNS, frame_schema, lerobot_type
-from annotate.sources.base import Listing, SourceSpec, Stage
+from annotate.sources.base import Listing, SourceSpec, Stage, in_process
 from annotate.labels.kinematics import ROBOTS
 from annotate.sources.teleop import ee_layouts, joints, lerobot, plain
 from annotate.sources.teleop.joints import FkRequest, JointSpec
@@ -701,7 +701,7 @@ def with_output_rate(options: TeleopOptions, refs: Sequence[EpisodeRef],
     declared = options.layout.fps or options.fps_in
     rates: list[float | None] = []
     if declared is None and options.columns.timestamp is not None:
-        rates = (scan or _here)(episode_rate, list(refs[:tries]), options)
+        rates = (scan or in_process)(episode_rate, list(refs[:tries]), options)
     fps = output_rate_detected(options.fps_out, declared, rates)
     return replace(options, fps_out=fps, fps_requested=options.fps_out)
 
@@ -716,9 +716,6 @@ def episode_rate(ref: EpisodeRef, options: TeleopOptions) -> float | None:
     except Exception:  # EpisodeError, TimestampError, MemoryError past the worker's limit
         return None
 
-
-def _here(fn: Callable[[EpisodeRef, Any], Any], refs: Sequence[EpisodeRef], value: Any) -> list[Any]:
-    return [fn(ref, value) for ref in refs]
 
 
 # --------------------------------------------------------------------------- the pipeline's view
