@@ -94,12 +94,12 @@ class Executor(Protocol):
 
 def chunk_size(n: int, workers: int, per_worker: int = 16, most: int = 32) -> int:
     """Items per task: one while there are few, up to `most` when there are many per worker (keeps
-    `per_worker` chunks per worker, so the last ones still balance). Why up to 32: a task's round
-    trip idles its worker until the driver hands it the next (the pool keeps no more chunks in
-    flight than workers, so a death implicates only running items; ~1 ms here, a Ray task ~3 ms,
-    benchmarks/bench_task_overhead.py), which is a tenth of a 8-episode chunk of labels-only
-    episodes (~3 ms each); with 6 chunks per worker, 2 Ray workers took 1.14x the pool's time on
-    120 JPEG episodes (the tail of 10-episode tasks), with 16 1.03x."""
+    `per_worker` chunks per worker, so the last ones still balance). Why up to 32: each task's
+    round trip idles its worker until the driver hands it the next (the pool keeps no more chunks
+    in flight than workers, so that a death implicates only running items): ~1 ms on the pool, ~3 ms
+    on Ray (benchmarks/bench_task_overhead.py), against labels-only episodes of ~3 ms. Why 16 per
+    worker: with 6, 2 Ray workers took 1.14x the pool's time on 120 JPEG episodes (the tail of
+    10-episode tasks), with 16 1.03x."""
     return max(1, min(most, n // (max(1, workers) * per_worker)))
 
 

@@ -78,8 +78,9 @@ def slot_names(folder: Path, info: dict[str, Any]) -> tuple[list[str], list[str]
 def dataset_objects(selected: list[EpisodeRef], scan: Scan | None = None) -> tuple[str, ...]:
     """The union of the selected demos' objects, in the order they first appear (demos in
     selection order, each demo's objects in id order): the slots of the object columns.
-    `scan(fn, refs, value)`: where each demo's info.json is read (the run's executor, as
-    `Listing.scan`: a 60 MB info.json cost the driver 390 MB when it read them all); here by default.
+    `scan(fn, refs, value)`: where each demo's info.json is read (`Listing.scan`: the run's
+    executor; with one 60 MB info.json the driver peaked at 642 MB when it read them all itself,
+    164 MB now); in this process by default.
 
     Why before the run: LeRobot features have one fixed shape, so every row needs the same slots."""
     names: dict[str, None] = {}

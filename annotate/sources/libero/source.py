@@ -22,7 +22,7 @@ import json
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from collections.abc import Mapping, Sequence
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -119,7 +119,7 @@ def list_episodes(root: Path, suite: str | None = None,
     if not root.exists():
         raise FileNotFoundError(f"--input {root} does not exist")
     files = [root] if root.is_file() else sorted(p for p in safe_io.walk_files(root) if p.suffix in (".hdf5", ".h5") and not p.is_dir())
-    items = [(str(root), str(path), suite) for path in files]
+    items = [ListedFile(str(root), str(path), suite) for path in files]
     results = map_items(list_file, items) if map_items is not None else [list_file(item) for item in items]
     refs: list[EpisodeRef] = []
     rejects: list[dict[str, str]] = []
@@ -135,11 +135,22 @@ def list_episodes(root: Path, suite: str | None = None,
     return refs, rejects, {"image_sizes": sizes, "objects": objects}
 
 
-def list_file(item: tuple[str, str, str | None], _ctx: Any = None
-              ) -> tuple[list[EpisodeRef], list[dict[str, str]], int | None, tuple[str, ...]]:
+class ListedFile(NamedTuple):
+    """One listing task: a file under the input root (`key` names it when its worker dies)."""
+
+    root: str
+    path: str
+    suite: str | None
+
+    @property
+    def key(self) -> str:
+        return self.path
+
+
+def list_file(item: ListedFile, _ctx: Any = None) -> tuple[list[EpisodeRef], list[dict[str, str]], int | None, tuple[str, ...]]:
     """One file's demos as refs, or its listing reject; the image size its demos store and its
     task's objects (a listing task: may run on a worker)."""
-    root, path, suite = Path(item[0]), Path(item[1]), item[2]
+    root, path, suite = Path(item.root), Path(item.path), item.suite
     rel = path.name if root.is_file() else path.relative_to(root).as_posix()
     try:
         if not root.is_file():  # a FIFO would block h5py's open; a symlink may not leave the input
