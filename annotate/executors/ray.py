@@ -145,8 +145,12 @@ class RayExecutor:
         self._warmups = []
         from annotate import interrupt
 
-        if isinstance(exc[1], KeyboardInterrupt) or interrupt.requested():
-            for ref in list(self._started):  # Ctrl-C: stop the tasks in flight (on a cluster too)
+        # Ctrl-C on a cluster: stop the tasks in flight (disconnecting leaves them running). An
+        # embedded Ray's shutdown ends its workers itself; force-cancelling there as well raced
+        # Ray's own bookkeeping ("Tried to complete task that was not pending", the driver aborted
+        # with exit 1 in about one run of six).
+        if self.address is not None and (isinstance(exc[1], KeyboardInterrupt) or interrupt.requested()):
+            for ref in list(self._started):
                 try:
                     ray.cancel(ref, force=True)
                 except Exception:  # finished meanwhile, or its worker is gone
