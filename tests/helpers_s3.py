@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -19,21 +18,18 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
+from helpers_ports import free_port
+
 BUCKET = "hyt-test"
 MOTO = Path(sys.executable).parent / "moto_server"
 
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @contextmanager
 def moto_s3(bucket: str = BUCKET) -> Iterator[dict[str, str]]:
     if not MOTO.exists():
         raise RuntimeError(f"{MOTO} not found: pip install 'moto[server]' (the test extra)")
-    port = _free_port()
+    port = free_port()
     proc = subprocess.Popen([str(MOTO), "-H", "127.0.0.1", "-p", str(port)], stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL, start_new_session=True)
     endpoint = f"http://127.0.0.1:{port}"

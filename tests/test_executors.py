@@ -11,7 +11,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -21,6 +20,7 @@ import pytest
 
 from annotate.executors.base import Context, WorkerDied, chunk_size, map_unordered
 from output_equality import same_output
+from helpers_ports import free_port
 
 REPO = Path(__file__).resolve().parents[1]
 RAY = Path(sys.executable).parent / "ray"
@@ -130,15 +130,6 @@ def test_local_pool_killed_every_time_rejects_that_episode_alone(clevr_input, cl
 ray_mark = pytest.mark.ray
 
 
-def _free_port() -> int:
-    while True:
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            port = s.getsockname()[1]
-        if not 10002 <= port <= 19999:  # Ray refuses a --port inside its worker-port range
-            return port
-
-
 @pytest.fixture(scope="module")
 def cluster(tmp_path_factory):
     """`ray start --head` on loopback, 2 CPUs, token authentication on; yields (address, env)."""
@@ -149,7 +140,7 @@ def cluster(tmp_path_factory):
     subprocess.run([RAY, "get-auth-token", "--generate"], env=_env(HOME=str(home)), check=True, capture_output=True,
                    timeout=120)
     env = _env(RAY_AUTH_TOKEN_PATH=str(home / ".ray" / "auth_token"))
-    port = _free_port()
+    port = free_port()
     address = f"127.0.0.1:{port}"
     head = subprocess.Popen([RAY, "start", "--head", "--block", "--node-ip-address=127.0.0.1", f"--port={port}",
                              "--num-cpus=2", "--include-dashboard=false", "--disable-usage-stats"],

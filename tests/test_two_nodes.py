@@ -13,7 +13,6 @@ import json
 import os
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -24,6 +23,7 @@ import pytest
 
 from annotate.synth.teleop_many import make_dataset
 from helpers_s3 import BUCKET, moto_s3
+from helpers_ports import free_port
 from output_equality import same_output
 
 REPO = Path(__file__).resolve().parents[1]
@@ -41,15 +41,6 @@ def _env(**extra: str) -> dict[str, str]:
     # node); every node is started on --node-ip-address=127.0.0.1 and the driver connects to
     # 127.0.0.1, which is also the address Ray sees itself at from there: all traffic stays on loopback.
     return env | {"PYTHONPATH": os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]), "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "1", "RAY_USAGE_STATS_ENABLED": "0"} | extra
-
-
-def _port() -> int:
-    while True:
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            port = s.getsockname()[1]
-        if not 10002 <= port <= 19999:  # Ray refuses a --port inside its worker-port range
-            return port
 
 
 def _start(args: list[str], env: dict[str, str]) -> subprocess.Popen[bytes]:
@@ -133,7 +124,7 @@ def test_two_node_cluster_on_s3_loses_a_node_mid_run_and_gives_the_local_bytes(t
         # Both nodes get the S3 endpoint and credentials in the environment `ray start` runs in:
         # Ray workers inherit it, nothing is forwarded by the driver.
         env = _env(RAY_AUTH_MODE="token", RAY_AUTH_TOKEN_PATH=str(home / ".ray" / "auth_token"), **s3)
-        port = _port()
+        port = free_port()
         address = f"127.0.0.1:{port}"
         head = _start(["--head", f"--port={port}", "--num-cpus=1", "--include-dashboard=false",
                        f"--temp-dir={temp / 'head'}"], env)
